@@ -1,0 +1,133 @@
+"""Mesh loading and the [-1, 1] normalization (UniRig convention) that every stage works in."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .errors import RigError
+
+MESH_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply", ".stl", ".off")
+MAX_FACES = 2_000_000
+
+
+@dataclass(frozen=True)
+class Normalization:
+    """Maps the user's coordinates to the model frame: ``x_model = (x_user - center) * scale``.
+
+    Kept in ``mesh.metadata["normalization"]`` so results map back to the file's units on export.
+    """
+
+    center: tuple[float, float, float]
+    scale: float
+
+    def to_model(self, points: np.ndarray) -> np.ndarray:
+        return ((np.asarray(points, np.float64) - np.asarray(self.center)) * self.scale).astype(np.float32)
+
+    def to_user(self, points: np.ndarray) -> np.ndarray:
+        return (np.asarray(points, np.float64) / self.scale + np.asarray(self.center)).astype(np.float32)
+
+    @staticmethod
+    def identity() -> Normalization:
+        return Normalization((0.0, 0.0, 0.0), 1.0)
+
+    @staticmethod
+    def fit(points: np.ndarray) -> Normalization:
+        """Centre of the AABB to the origin, longest side to 2."""
+        lo, hi = points.min(0).astype(np.float64), points.max(0).astype(np.float64)
+        extent = float((hi - lo).max())
+        if not np.isfinite(extent) or extent <= 1e-12:
+            raise RigError("The mesh has zero size (all vertices coincide); load a mesh with some extent.")
+        return Normalization(tuple(float(c) for c in (lo + hi) / 2), 2.0 / extent)
+
+
+def normalization_of(mesh: trimesh.Trimesh) -> Normalization:
+    """The normalization stored on a mesh by `load_mesh` (identity when there is none)."""
+    norm = mesh.metadata.get("normalization") if mesh.metadata else None
+    return norm if isinstance(norm, Normalization) else Normalization.identity()
+
+
+def load_mesh(path: str | os.PathLike, *, normalize: bool = True, max_faces: int = MAX_FACES) -> trimesh.Trimesh:
+    """Load a triangle mesh and normalize it to the [-1, 1] cube.
+
+    Scenes are flattened with their node transforms. Vertices keep the file's order (no merging or
+    decimation), so per-vertex weights line up with the file.
+
+    Args:
+        path: a ``.glb .gltf .obj .ply .stl .off`` file.
+        normalize: map the AABB centre to the origin and the longest side to 2.
+        max_faces: refuse larger meshes (memory bound); decimate them first.
+
+    Returns:
+        A ``trimesh.Trimesh`` with ``metadata["normalization"]`` (a `Normalization`) and
+        ``metadata["source"]`` (the path).
+
+    Raises:
+        RigError: for a missing, unsupported, corrupt, empty or non-finite file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise RigError(f"No mesh file at '{path}'. Check the path.")
+    ext = path.suffix.lower()
+    if ext not in MESH_EXTENSIONS:
+        raise RigError(f"Unsupported mesh format '{ext}'. Use one of: {' '.join(MESH_EXTENSIONS)}.")
+    if path.stat().st_size == 0:
+        raise RigError(f"The file '{path.name}' is empty.")
+    try:
+        loaded = trimesh.load(str(path), file_type=ext[1:], process=False, maintain_order=True, force="scene")
+    except Exception as exc:  # trimesh raises many types for corrupt files
+        raise RigError(f"Could not read '{path.name}' as {ext[1:].upper()}: {exc}. Is the file corrupt?") from None
+    mesh = _flatten(loaded, path.name)
+    return prepare_mesh(mesh, normalize=normalize, max_faces=max_faces, source=str(path))
+
+
+def prepare_mesh(
+    mesh: trimesh.Trimesh, *, normalize: bool = True, max_faces: int = MAX_FACES, source: str = "<memory>"
+) -> trimesh.Trimesh:
+    """Validate an in-memory mesh and normalize it as `load_mesh` does (vertex order kept)."""
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    if len(vertices) == 0 or len(faces) == 0:
+        raise RigError(f"'{source}' has no triangles; rigging needs a surface mesh, not points or lines.")
+    if len(faces) > max_faces:
+        raise RigError(
+            f"'{source}' has {len(faces):,} faces, over the limit of {max_faces:,}. "
+            "Decimate it (e.g. Blender's Decimate modifier) and try again."
+        )
+    if not np.isfinite(vertices).all():
+        raise RigError(f"'{source}' has NaN or infinite vertex coordinates; repair the mesh and try again.")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise RigError(f"'{source}' has faces that index missing vertices; the file is corrupt.")
+    norm = Normalization.fit(vertices) if normalize else Normalization.identity()
+    out = trimesh.Trimesh(norm.to_model(vertices), faces, process=False, validate=False)
+    if (out.area_faces > 0).sum() == 0:
+        raise RigError(f"'{source}' has zero surface area (all faces degenerate); load a real surface.")
+    out.metadata["normalization"] = norm
+    out.metadata["source"] = source
+    return out
+
+
+def _flatten(loaded: trimesh.Scene | trimesh.Trimesh, name: str) -> trimesh.Trimesh:
+    """Concatenate every triangle geometry of a scene in world coordinates, in graph order."""
+    if isinstance(loaded, trimesh.Trimesh):
+        return loaded
+    parts = []
+    for node in loaded.graph.nodes_geometry:
+        transform, geom_name = loaded.graph[node]
+        geom = loaded.geometry[geom_name]
+        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+            continue
+        v = trimesh.transform_points(np.asarray(geom.vertices, np.float64), transform)
+        parts.append((v, np.asarray(geom.faces, np.int64)))
+    if not parts:
+        raise RigError(f"'{name}' contains no triangle meshes (only points, lines or nothing).")
+    offset, vs, fs = 0, [], []
+    for v, f in parts:
+        vs.append(v)
+        fs.append(f + offset)
+        offset += len(v)
+    return trimesh.Trimesh(np.concatenate(vs), np.concatenate(fs), process=False, validate=False)

@@ -1,0 +1,1 @@
+"""Neural components of both stages (paper §3); no I/O, no global seeding."""

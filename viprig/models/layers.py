@@ -1,0 +1,110 @@
+"""Leaf building blocks shared by every model: attention, feed-forward, Fourier features.
+
+Keyword-only constructors (flamingo-pytorch style); shapes in comments use B batch, N/M sequence
+lengths, D width, H heads.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class Attention(nn.Module):
+    """Multi-head attention from `x` to `context` (self-attention when context is None).
+
+    Supports an additive bias (B, H, N, M) and a key padding mask (B, M) with True = keep, plus a
+    KV cache for autoregressive decoding.
+    """
+
+    def __init__(self, *, dim: int, heads: int = 4, context_dim: int | None = None, qkv_bias: bool = False) -> None:
+        super().__init__()
+        assert dim % heads == 0, "dim must be divisible by heads"
+        self.heads = heads
+        context_dim = context_dim or dim
+        self.to_q = nn.Linear(dim, dim, bias=qkv_bias)
+        self.to_kv = nn.Linear(context_dim, 2 * dim, bias=qkv_bias)
+        self.to_out = nn.Linear(dim, dim)
+
+    def forward(
+        self,
+        x: torch.Tensor,  # (B, N, D)
+        context: torch.Tensor | None = None,  # (B, M, Dc)
+        *,
+        bias: torch.Tensor | None = None,  # (B, H, N, M) additive
+        key_mask: torch.Tensor | None = None,  # (B, M) bool, True = attend
+        causal: bool = False,
+        cache: dict | None = None,
+    ) -> torch.Tensor:
+        B, N, D = x.shape
+        q = self.to_q(x).view(B, N, self.heads, -1).transpose(1, 2)  # (B, H, N, d)
+        k, v = self.to_kv(x if context is None else context).chunk(2, dim=-1)
+        k = k.view(B, k.shape[1], self.heads, -1).transpose(1, 2)  # (B, H, M, d)
+        v = v.view(B, v.shape[1], self.heads, -1).transpose(1, 2)
+        if cache is not None:
+            # self-attention decoding: append the new keys/values to what earlier steps computed
+            if "k" in cache:
+                k = torch.cat([cache["k"], k], dim=2)
+                v = torch.cat([cache["v"], v], dim=2)
+            cache["k"], cache["v"] = k, v
+        mask = None
+        if bias is not None:
+            mask = bias
+        if key_mask is not None:
+            km = torch.zeros(key_mask.shape, dtype=q.dtype, device=q.device).masked_fill(~key_mask, -math.inf)
+            km = km[:, None, None, :]
+            mask = km if mask is None else mask + km
+        if causal:
+            M = k.shape[2]
+            # queries are the last N positions of the M keys (prefix or cache sits before them)
+            idx_q = torch.arange(M - N, M, device=x.device)[:, None]
+            idx_k = torch.arange(M, device=x.device)[None, :]
+            cm = torch.zeros(N, M, dtype=q.dtype, device=x.device).masked_fill(idx_k > idx_q, -math.inf)
+            mask = cm if mask is None else mask + cm
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, H, N, d)
+        return self.to_out(out.transpose(1, 2).reshape(B, N, D))
+
+
+class FeedForward(nn.Module):
+    """Pre-norm GELU MLP with expansion `mult`."""
+
+    def __init__(self, *, dim: int, mult: int = 4) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim * mult), nn.GELU(), nn.Linear(dim * mult, dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class Block(nn.Module):
+    """Pre-norm transformer block: (self- or cross-) attention then feed-forward, both residual."""
+
+    def __init__(self, *, dim: int, heads: int = 4, context_dim: int | None = None, ff_mult: int = 4) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(dim)
+        self.context_norm = nn.LayerNorm(context_dim or dim) if context_dim is not None else None
+        self.attn = Attention(dim=dim, heads=heads, context_dim=context_dim)
+        self.ff = FeedForward(dim=dim, mult=ff_mult)
+
+    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None, **attn_kwargs) -> torch.Tensor:
+        if context is not None and self.context_norm is not None:
+            context = self.context_norm(context)
+        x = x + self.attn(self.norm(x), context, **attn_kwargs)
+        return x + self.ff(x)
+
+
+class FourierEmbed(nn.Module):
+    """Fixed sin/cos features of coordinates at octave frequencies, concatenated with the input, then a Linear."""
+
+    def __init__(self, *, in_dim: int, dim: int, num_freqs: int = 8) -> None:
+        super().__init__()
+        self.register_buffer("freqs", (2.0 ** torch.arange(num_freqs)) * math.pi, persistent=False)
+        self.proj = nn.Linear(in_dim * (2 * num_freqs + 1), dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (..., in_dim) -> (..., dim)
+        ang = x[..., None] * self.freqs  # (..., in_dim, F)
+        feats = torch.cat([x, ang.sin().flatten(-2), ang.cos().flatten(-2)], dim=-1)
+        return self.proj(feats)
