@@ -22,9 +22,7 @@ def check_weights(weights: np.ndarray, num_vertices: int, num_joints: int) -> np
     """
     w = np.asarray(weights)
     if w.shape != (num_vertices, num_joints):
-        raise RigError(
-            f"Weights must have shape (vertices, joints) = ({num_vertices}, {num_joints}); got {w.shape}."
-        )
+        raise RigError(f"Weights must have shape (vertices, joints) = ({num_vertices}, {num_joints}); got {w.shape}.")
     w = w.astype(np.float32)
     if not np.isfinite(w).all():
         raise RigError("Weights contain NaN or infinite values.")

@@ -148,7 +148,5 @@ def _check_tree(parents: np.ndarray) -> None:
             path.append(j)
             j = parents[j]
         if j >= 0 and state[j] == 1:
-            raise RigError(
-                f"Skeleton parents contain a cycle through joint {j}; every joint must lead to the root."
-            )
+            raise RigError(f"Skeleton parents contain a cycle through joint {j}; every joint must lead to the root.")
         state[path] = 2
