@@ -77,6 +77,10 @@ def load_mesh(path: str | os.PathLike, *, normalize: bool = True, max_faces: int
         raise RigError(f"Unsupported mesh format '{ext}'. Use one of: {' '.join(MESH_EXTENSIONS)}.")
     if path.stat().st_size == 0:
         raise RigError(f"The file '{path.name}' is empty.")
+    if ext in (".glb", ".gltf"):
+        skinned = _skinned_gltf_geometry(path)
+        if skinned is not None:  # glTF ignores a skinned mesh's node transform: use the bind pose, as load_rig does
+            return prepare_mesh(skinned, normalize=normalize, max_faces=max_faces, source=str(path))
     try:
         loaded = trimesh.load(str(path), file_type=ext[1:], process=False, maintain_order=True, force="scene")
     except Exception as exc:  # trimesh raises many types for corrupt files
@@ -109,6 +113,21 @@ def prepare_mesh(
     out.metadata["normalization"] = norm
     out.metadata["source"] = source
     return out
+
+
+def _skinned_gltf_geometry(path: Path) -> trimesh.Trimesh | None:
+    """The bind-pose geometry of a skinned glTF (same vertices as `viprig.load_rig`), or None if unskinned."""
+    from .gltf_access import parse_container
+    from .gltf_read import read_skinned_gltf
+
+    try:
+        gltf, _ = parse_container(path)
+    except RigError:
+        return None  # let trimesh try, and report its own error
+    if not gltf.skins:
+        return None
+    raw = read_skinned_gltf(path)
+    return trimesh.Trimesh(raw.vertices, raw.faces, process=False, validate=False)
 
 
 def _flatten(loaded: trimesh.Scene | trimesh.Trimesh, name: str) -> trimesh.Trimesh:
