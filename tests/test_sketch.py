@@ -1,0 +1,66 @@
+"""Sketch parsing and lifting: a drawn skeleton comes back as the same tree inside the mesh."""
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from viprig import RigError, Skeleton
+from viprig.mesh import prepare_mesh
+from viprig.metrics import skeleton_cd
+from viprig.prompts.skeletal import skeleton_prompt
+from viprig.sketch import lift_sketch, parse_sketch, sketch_skeleton, unproject
+from viprig.view import View
+
+
+@pytest.fixture(scope="module")
+def cross():
+    body = trimesh.creation.capsule(height=1.4, radius=0.15)
+    body.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    arms = trimesh.creation.capsule(height=1.4, radius=0.12)
+    arms.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    arms.apply_translation([0, 0.4, 0])
+    mesh = prepare_mesh(trimesh.util.concatenate([body, arms]))
+    skel = Skeleton(
+        [[0, -0.6, 0], [0, 0, 0], [0, 0.4, 0], [-0.6, 0.4, 0], [0.6, 0.4, 0], [0, 0.8, 0]], [-1, 0, 1, 2, 2, 2]
+    )
+    return mesh, skel
+
+
+def _edge_set(skel: Skeleton) -> set:
+    return {tuple(sorted(b)) for b in skel.bones.tolist()}
+
+
+def test_unproject_inverts_project():
+    pts = np.random.default_rng(0).uniform(-0.8, 0.8, (20, 3))
+    for view in [View.canonical("front"), View.canonical("front_left", projection="perspective")]:
+        uv, depth, _ = view.project(pts)
+        np.testing.assert_allclose(unproject(view, uv, depth), pts, atol=1e-4)
+
+
+def test_parse_and_lift_recover_the_drawn_tree(cross):
+    mesh, skel = cross
+    view = View.canonical("front")
+    uv, edges = parse_sketch(skeleton_prompt(mesh, skel, view))
+    assert len(uv) == skel.num_joints and len(edges) == skel.num_joints - 1
+    lifted = lift_sketch(mesh, view, uv, edges)
+    # match lifted joints to the drawn ones and compare the bone sets
+    d = np.linalg.norm(lifted.joints[:, None] - skel.joints[None], axis=-1)
+    match = d.argmin(1)
+    assert sorted(match.tolist()) == list(range(skel.num_joints))
+    assert {tuple(sorted((match[a], match[b]))) for a, b in lifted.bones.tolist()} == _edge_set(skel)
+    assert d.min(1).max() < 0.05  # joints land inside the limbs, at the medial depth
+    assert skeleton_cd(lifted, skel)["j2j"] < 1.0
+
+
+def test_sketch_skeleton_reads_a_larger_canvas(cross):
+    mesh, skel = cross
+    view = View.canonical("front")
+    big = skeleton_prompt(mesh, skel, View.canonical("front", size=448))
+    lifted = sketch_skeleton(mesh, big, view)
+    assert lifted.num_joints == skel.num_joints
+
+
+def test_empty_sketch_is_a_clear_error(cross):
+    with pytest.raises(RigError, match="No joints found"):
+        parse_sketch(Image.new("RGB", (224, 224), "white"))

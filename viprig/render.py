@@ -1,0 +1,243 @@
+"""Rendering for prompts: a shaded image (pyrender, headless EGL) and exact per-pixel buffers (numpy).
+
+The shaded colour comes from pyrender. Depth, back depth and face ids come from a small numpy z-buffer
+rasterizer that uses exactly `View.project`, because pyrender resolves 4x MSAA (face-id colours blend at
+triangle edges) and linearizes orthographic depth with the perspective formula. Pixel centres are sampled
+(as OpenGL does), so both agree to well under a pixel.
+
+EGL contexts are bound to a thread and not safe to share (DESIGN §9): every OpenGL use creates, renders
+and deletes one `OffscreenRenderer` under the process-wide `RENDER_LOCK`, in the calling thread. Nothing
+OpenGL-related is cached between calls. `render_many` amortizes the context and shader start-up over a
+batch of views.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from PIL import Image
+
+from .errors import RigError
+from .view import ZFAR, ZNEAR, View
+
+RENDER_LOCK = threading.Lock()
+MESH_COLOR = (0.72, 0.72, 0.74)  # light grey albedo: the palette colours stand out, never reaches pure white
+BACKGROUND = (255, 255, 255)
+_CHUNK = 2_000_000  # pixel candidates per rasterizer pass
+
+
+@dataclass(frozen=True, eq=False)
+class RenderBuffers:
+    """Per-pixel buffers of one view (row 0 at the top).
+
+    Attributes:
+        color: (H, W, 3) uint8 shaded rendering (None when rendered with ``color=False``).
+        depth: (H, W) float32 front-surface depth along the view axis; inf on background.
+        face_id: (H, W) int32 index of the visible face; -1 on background.
+        back_depth: (H, W) float32 depth of the first back-facing surface (reversed culling); inf where none.
+    """
+
+    color: np.ndarray | None
+    depth: np.ndarray
+    face_id: np.ndarray
+    back_depth: np.ndarray
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(H, W) bool foreground."""
+        return self.face_id >= 0
+
+
+def render(mesh, view: View) -> Image.Image:
+    """Shaded RGB rendering of ``mesh`` from ``view`` (white background).
+
+    Args:
+        mesh: a ``trimesh.Trimesh`` in the model frame.
+        view: the camera.
+
+    Returns:
+        ``PIL.Image`` RGB of ``view.size`` squared.
+    """
+    return Image.fromarray(render_many(mesh, [view])[0])
+
+
+def render_buffers(mesh, view: View, *, color: bool = True) -> RenderBuffers:
+    """Colour (optional), depth, face-id and back-depth buffers of one view.
+
+    Args:
+        mesh: a ``trimesh.Trimesh``.
+        view: the camera.
+        color: also make the shaded pyrender image (the other buffers need no OpenGL).
+
+    Returns:
+        A `RenderBuffers`.
+    """
+    return render_buffers_many(mesh, [view], color=color)[0]
+
+
+def render_buffers_many(mesh, views: Sequence[View], *, color: bool = True) -> list[RenderBuffers]:
+    """`render_buffers` for several views, sharing one OpenGL context for the colour images."""
+    colors = render_many(mesh, views) if color else [None] * len(views)
+    V, F = _arrays(mesh)
+    out = []
+    for view, col in zip(views, colors):
+        uv, z = view._project_raw(V)
+        depth, fid = rasterize(uv, z, F, view.size, cull=+1, perspective=view.projection == "perspective")
+        back, _ = rasterize(uv, z, F, view.size, cull=-1, perspective=view.projection == "perspective")
+        out.append(RenderBuffers(col, depth, fid, back))
+    return out
+
+
+def render_many(mesh, views: Sequence[View]) -> list[np.ndarray]:
+    """Shaded renderings of one mesh from several views, one OpenGL context for the whole batch.
+
+    Returns:
+        A list of (S, S, 3) uint8 arrays, in the order of ``views``.
+    """
+    if not views:
+        return []
+    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")  # must precede the first pyrender/OpenGL import
+    import pyrender
+
+    V, F = _arrays(mesh)
+    size = views[0].size
+    if any(v.size != size for v in views):
+        raise RigError("render_many needs views of one image size; render other sizes in another call.")
+    material = pyrender.MetallicRoughnessMaterial(
+        baseColorFactor=[*MESH_COLOR, 1.0], metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True
+    )
+    import trimesh
+
+    tm = trimesh.Trimesh(V, F, process=False, validate=False)
+    pm = pyrender.Mesh.from_trimesh(tm, material=material, smooth=_smooth_ok(tm))
+    images = []
+    with RENDER_LOCK:
+        renderer = pyrender.OffscreenRenderer(size, size)
+        try:
+            scene = pyrender.Scene(bg_color=[1.0, 1.0, 1.0, 1.0], ambient_light=[0.28, 0.28, 0.28])
+            scene.add(pm)
+            cam_node = scene.add(_camera(pyrender, views[0]), pose=views[0].pose)
+            # Key light from above-left of the camera, dim fill from the camera: shape reads, nothing saturates.
+            key_node = scene.add(pyrender.DirectionalLight(intensity=2.2), pose=_key_light_pose(views[0]))
+            fill_node = scene.add(pyrender.DirectionalLight(intensity=0.9), pose=views[0].pose)
+            for view in views:
+                # Move the nodes instead of re-adding them: pyrender then keeps its compiled shaders.
+                cam_node.camera = _camera(pyrender, view)
+                scene.set_pose(cam_node, view.pose)
+                scene.set_pose(key_node, _key_light_pose(view))
+                scene.set_pose(fill_node, view.pose)
+                img, _ = renderer.render(scene)
+                images.append(np.ascontiguousarray(img[..., :3]))
+        finally:
+            renderer.delete()
+    return images
+
+
+def rasterize(
+    uv: np.ndarray, depth: np.ndarray, faces: np.ndarray, size: int, *, cull: int = 0, perspective: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Z-buffer triangles given projected vertices, sampling pixel centres.
+
+    Args:
+        uv: (V, 2) pixel coordinates; depth: (V,) view depth.
+        faces: (F, 3) vertex indices.
+        size: image side.
+        cull: +1 keep camera-facing faces (counter-clockwise as seen), -1 keep only back faces, 0 keep all.
+        perspective: interpolate 1/depth (perspective-correct) instead of depth.
+
+    Returns:
+        ``depth`` (S, S) float32 (inf on background) and ``face_id`` (S, S) int32 (-1 on background).
+    """
+    S = int(size)
+    zbuf = np.full(S * S, np.inf)
+    fbuf = np.full(S * S, -1, np.int64)
+    tri = uv[faces]  # (F, 3, 2)
+    tz = depth[faces]
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # image v points down: camera-facing CCW gives area < 0
+    keep = (np.abs(area) > 1e-12) & (tz > ZNEAR).all(1) & (tz < ZFAR).all(1)
+    if cull > 0:
+        keep &= area < 0
+    elif cull < 0:
+        keep &= area > 0
+    lo = np.ceil(tri.min(1) - 0.5).astype(np.int64)
+    hi = np.floor(tri.max(1) - 0.5).astype(np.int64)
+    lo, hi = np.maximum(lo, 0), np.minimum(hi, S - 1)
+    n = hi - lo + 1
+    keep &= (n > 0).all(1)
+    idx = np.flatnonzero(keep)
+    if len(idx):
+        counts = n[idx, 0] * n[idx, 1]
+        # Chunk by candidate count so a few screen-filling triangles cannot exhaust memory.
+        cum = np.cumsum(counts)
+        start = 0
+        while start < len(idx):
+            done = cum[start - 1] if start else 0
+            stop = max(int(np.searchsorted(cum, done + _CHUNK, side="right")), start + 1)
+            _raster_chunk(idx[start:stop], counts[start:stop], tri, tz, area, lo, n, S, zbuf, fbuf, perspective)
+            start = stop
+    return zbuf.reshape(S, S).astype(np.float32), fbuf.reshape(S, S).astype(np.int32)
+
+
+def _raster_chunk(idx, counts, tri, tz, area, lo, n, S, zbuf, fbuf, perspective) -> None:
+    f = np.repeat(idx, counts)
+    k = np.arange(len(f)) - np.repeat(np.cumsum(counts) - counts, counts)
+    nx = n[f, 0]
+    px = lo[f, 0] + k % nx + 0.5
+    py = lo[f, 1] + k // nx + 0.5
+    t = tri[f]
+    a = area[f]
+    # Barycentric coordinates from edge functions (sub-triangle areas over the full area).
+    w1 = ((px - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1]) - (py - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])) / a
+    w2 = ((t[:, 1, 0] - t[:, 0, 0]) * (py - t[:, 0, 1]) - (t[:, 1, 1] - t[:, 0, 1]) * (px - t[:, 0, 0])) / a
+    w0 = 1.0 - w1 - w2
+    inside = (w0 >= -1e-9) & (w1 >= -1e-9) & (w2 >= -1e-9)
+    f, w0, w1, w2 = f[inside], w0[inside], w1[inside], w2[inside]
+    pix = ((py[inside] - 0.5) * S + (px[inside] - 0.5)).astype(np.int64)
+    z3 = tz[f]
+    if perspective:
+        z = 1.0 / (w0 / z3[:, 0] + w1 / z3[:, 1] + w2 / z3[:, 2])
+    else:
+        z = w0 * z3[:, 0] + w1 * z3[:, 1] + w2 * z3[:, 2]
+    np.minimum.at(zbuf, pix, z)
+    win = z <= zbuf[pix]
+    fbuf[pix[win]] = f[win]
+
+
+def _arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        V = np.asarray(mesh.vertices, np.float64)
+        F = np.asarray(mesh.faces, np.int64)
+    except AttributeError:
+        raise RigError("Rendering needs a triangle mesh (trimesh.Trimesh); got something else.") from None
+    if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
+        raise RigError("Rendering needs a triangle mesh with (V, 3) vertices and (F, 3) faces.")
+    return V, F
+
+
+def _smooth_ok(tm) -> bool:
+    """Smooth shading unless the mesh is tiny or boxy (where averaged normals look wrong)."""
+    return len(tm.faces) > 200
+
+
+def _camera(pyrender, view: View):
+    if view.projection == "orthographic":
+        return pyrender.OrthographicCamera(xmag=view.extent, ymag=view.extent, znear=ZNEAR, zfar=ZFAR)
+    return pyrender.PerspectiveCamera(yfov=np.radians(view.fov_deg), aspectRatio=1.0, znear=ZNEAR, zfar=ZFAR)
+
+
+def _key_light_pose(view: View) -> np.ndarray:
+    """A directional light tilted up and to the left of the camera's axis."""
+    R = view.rotation
+    d = R[2] + 0.6 * R[1] - 0.5 * R[0]
+    d /= np.linalg.norm(d)
+    z = d
+    x = np.cross(R[1], z)
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    return T

@@ -1,0 +1,161 @@
+"""Reading a skeletal sketch as a graph, and lifting it into the mesh: the geometry-only sketch baseline.
+
+A drawn skeleton prompt (red joint dots, green bone lines, `viprig.prompts.skeletal` palette) is parsed
+into 2D joints and bones; each joint is then lifted to 3D at the middle of the first solid interval
+under its pixel (halfway between the front and back surface depths). This needs no training, so it
+is the floor the learned stage 1 must beat on prompt-following, and a usable fallback in the app.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import trimesh
+from PIL import Image
+from scipy import ndimage
+from scipy.sparse.csgraph import minimum_spanning_tree
+
+from .errors import RigError
+from .prompts.skeletal import BONE_COLOR, JOINT_COLOR
+from .render import render_buffers
+from .skeleton import Skeleton
+from .view import View
+
+COLOR_TOLERANCE = 60  # max L∞ distance (0–255) from a palette colour for a pixel to count as a stroke
+MIN_COVERAGE = 0.6  # share of a candidate bone's segment that must be covered by bone/joint ink
+
+
+def parse_sketch(image: Image.Image | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Find joints (red dots) and bones (green lines) in a skeleton prompt image.
+
+    Args:
+        image: RGB image of the prompt (strokes over a rendering, or strokes on white).
+
+    Returns:
+        ``uv`` (N, 2) float pixel centres of the joint dots and ``edges`` (N-1, 2) int index pairs forming
+        a spanning tree (bones supported by ink first, then the shortest links joining the pieces).
+
+    Raises:
+        RigError: when no joint dot is found.
+    """
+    rgb = np.asarray(image.convert("RGB") if isinstance(image, Image.Image) else image)[..., :3].astype(np.int16)
+    joint_ink = np.abs(rgb - np.array(JOINT_COLOR)).max(-1) <= COLOR_TOLERANCE
+    bone_ink = np.abs(rgb - np.array(BONE_COLOR)).max(-1) <= COLOR_TOLERANCE
+    labels, n = ndimage.label(joint_ink, structure=np.ones((3, 3)))
+    if n == 0:
+        raise RigError("No joints found in the skeleton sketch: draw joints as red dots connected by green lines.")
+    sizes = ndimage.sum(joint_ink, labels, index=np.arange(1, n + 1))
+    keep = np.flatnonzero(sizes >= 2) + 1  # single stray pixels are resampling noise, not dots
+    if len(keep) == 0:
+        keep = np.arange(1, n + 1)
+    uv = np.array(ndimage.center_of_mass(joint_ink, labels, keep))[:, ::-1] + 0.5  # (row, col) → (u, v)
+    N = len(uv)
+    if N == 1:
+        return uv.astype(np.float32), np.zeros((0, 2), np.int64)
+    ink = ndimage.binary_dilation(bone_ink | joint_ink, iterations=2)
+    # Cost of linking two joints: short and ink-covered links are cheap, uncovered ones are a last resort.
+    cost = np.zeros((N, N))
+    H, W = ink.shape
+    for a in range(N):
+        for b in range(a + 1, N):
+            length = float(np.linalg.norm(uv[a] - uv[b]))
+            k = max(int(math.ceil(length)), 2)
+            t = np.linspace(0, 1, k)[:, None]
+            pts = uv[a] * (1 - t) + uv[b] * t
+            ij = np.clip(pts.astype(np.int64), 0, [W - 1, H - 1])
+            covered = ink[ij[:, 1], ij[:, 0]].mean()
+            cost[a, b] = cost[b, a] = length * (1.0 if covered >= MIN_COVERAGE else 1e3) + 1e-6
+    tree = minimum_spanning_tree(cost).tocoo()
+    edges = np.stack([tree.row, tree.col], 1).astype(np.int64)
+    return uv.astype(np.float32), edges
+
+
+def lift_sketch(
+    mesh: trimesh.Trimesh, view: View, uv: np.ndarray, edges: np.ndarray, *, root: int | None = None
+) -> Skeleton:
+    """Lift 2D joints into the mesh: each joint at the middle of the first solid interval under it.
+
+    Joints drawn off the silhouette snap to the nearest silhouette pixel. The root is the joint of the
+    tree's centre (smallest eccentricity) unless given.
+
+    Args:
+        mesh: the mesh in the model frame.
+        view: the view the sketch was drawn over.
+        uv: (N, 2) pixel coordinates at ``view.size``.
+        edges: (N-1, 2) tree edges.
+        root: optional root joint index.
+
+    Returns:
+        A `Skeleton` in the model frame.
+    """
+    buffers = render_buffers(mesh, view, color=False)
+    fg = np.isfinite(buffers.depth)
+    if not fg.any():
+        raise RigError("The mesh is not visible in this view; pick another view.")
+    S = view.size
+    ij = np.clip(np.floor(uv).astype(np.int64), 0, S - 1)
+    # nearest foreground pixel for every pixel (distance transform indices)
+    _, (near_r, near_c) = ndimage.distance_transform_edt(~fg, return_indices=True)
+    r, c = near_r[ij[:, 1], ij[:, 0]], near_c[ij[:, 1], ij[:, 0]]
+    front, back = buffers.depth[r, c], buffers.back_depth[r, c]
+    back = np.where(np.isfinite(back) & (back >= front), back, front)
+    depth = (front + back) / 2
+    pix = np.stack([c + 0.5, r + 0.5], 1)
+    joints = unproject(view, pix, depth)
+    N = len(uv)
+    adj = [[] for _ in range(N)]
+    for a, b in edges:
+        adj[a].append(int(b))
+        adj[b].append(int(a))
+    if root is None:
+        ecc = [max(_bfs(adj, s).values()) if N > 1 else 0 for s in range(N)]
+        root = int(np.argmin(ecc))
+    parents = np.full(N, -1, np.int64)
+    order = _bfs(adj, root)
+    if len(order) != N:
+        raise RigError("The sketch's bones do not connect all joints; join every joint to the skeleton.")
+    seen, stack = {root}, [root]
+    while stack:
+        u = stack.pop()
+        for v in adj[u]:
+            if v not in seen:
+                seen.add(v)
+                parents[v] = u
+                stack.append(v)
+    return Skeleton(joints, parents)
+
+
+def sketch_skeleton(mesh: trimesh.Trimesh, prompt: Image.Image, view: View) -> Skeleton:
+    """`parse_sketch` then `lift_sketch`: a skeleton that follows the drawing with no learned model."""
+    if prompt.size != (view.size, view.size):
+        prompt = prompt.resize((view.size, view.size), Image.NEAREST)
+    uv, edges = parse_sketch(prompt)
+    return lift_sketch(mesh, view, uv, edges)
+
+
+def unproject(view: View, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Inverse of ``view.project``: pixels (N, 2) at view depths (N,) → mesh-frame points (N, 3)."""
+    uv = np.asarray(uv, np.float64)
+    x = uv[:, 0] / view.size * 2 - 1
+    y = 1 - uv[:, 1] / view.size * 2
+    if view.projection == "orthographic":
+        cx, cy = x * view.extent, y * view.extent
+    else:
+        t = math.tan(math.radians(view.fov_deg) / 2)
+        cx, cy = x * depth * t, y * depth * t
+    cam = np.stack([cx, cy, -np.asarray(depth, np.float64)], 1)
+    return (cam @ view.rotation + view.eye).astype(np.float32)
+
+
+def _bfs(adj: list[list[int]], start: int) -> dict[int, int]:
+    dist, frontier = {start: 0}, [start]
+    while frontier:
+        nxt = []
+        for u in frontier:
+            for v in adj[u]:
+                if v not in dist:
+                    dist[v] = dist[u] + 1
+                    nxt.append(v)
+        frontier = nxt
+    return dist
