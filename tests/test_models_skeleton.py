@@ -1,0 +1,302 @@
+"""Invariants of the stage-1 models (timm-style, tiny configs, CPU): identity at init, frozen parts,
+gradients, valid decoding, KV cache = recompute, save → load, determinism, encoder invariances."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from viprig.errors import RigError
+from viprig.hub import config_from_dict, config_to_dict, load_pretrained, read_config, save_pretrained
+from viprig.models.sampling import sample_surface
+from viprig.models.shape_encoder import ShapeEncoder, ShapeEncoderConfig, farthest_point_sample
+from viprig.models.skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig
+from viprig.models.skeleton_generator import FUSIONS, SkeletonGenerator, SkeletonGeneratorConfig, adapter_layers
+from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig, patchify
+from viprig.skeleton import Skeleton
+from viprig.tokenizer import BOS, EOS, SkeletonTokenizer
+
+torch.set_num_threads(1)
+MEDIA_DIM = 24
+
+
+def tiny_backbone_config(**kw) -> SkeletonBackboneConfig:
+    shape = ShapeEncoderConfig(num_points=128, num_latents=16, dim=32, depth=1, heads=2, num_freqs=4)
+    return SkeletonBackboneConfig(**{"shape": shape, "dim": 32, "depth": 4, "heads": 2, "max_tokens": 160, **kw})
+
+
+def tiny_generator(fusion: str = "full", seed: int = 0, **kw) -> SkeletonGenerator:
+    torch.manual_seed(seed)
+    cfg = SkeletonGeneratorConfig(
+        backbone=tiny_backbone_config(), fusion=fusion, media_dim=MEDIA_DIM, num_queries=4, resampler_depth=1, **kw
+    )
+    return SkeletonGenerator(cfg).eval()
+
+
+def inputs(seed: int = 0, B: int = 2, T: int = 12):
+    g = torch.Generator().manual_seed(seed)
+    points = torch.randn(B, 128, 6, generator=g)
+    tokens = torch.randint(0, 256, (B, T), generator=g)
+    tokens[:, 0] = BOS
+    prompt = torch.randn(B, 9, MEDIA_DIM, generator=g)
+    return points, tokens, prompt
+
+
+@pytest.mark.parametrize("fusion", ["full", "ca2", "ca4"])
+def test_fresh_adapters_are_exactly_the_backbone(fusion):
+    gen = tiny_generator(fusion)
+    points, tokens, prompt = inputs()
+    lat = gen.backbone.encode_shape(points)
+    with torch.no_grad():
+        assert torch.equal(gen(lat, tokens, prompt), gen.backbone(lat, tokens))
+        assert torch.equal(gen(lat, tokens, None), gen.backbone(lat, tokens))
+
+
+def test_adapter_placement():
+    assert adapter_layers("full", 8) == list(range(8))
+    assert adapter_layers("ca2", 8) == [1, 3, 5, 7]
+    assert adapter_layers("ca4", 8) == [3, 7]
+    assert adapter_layers("prefix", 8) == []
+    with pytest.raises(RigError):
+        adapter_layers("bogus", 8)
+
+
+def test_prefix_variant_trains_only_the_resampler():
+    # Prefix changes the sequence the frozen backbone sees, so no identity at init; what must hold is that
+    # no prompt means exactly the backbone, and that the resampler is the only trainable part.
+    gen = tiny_generator("prefix").freeze_backbone()
+    assert len(gen.adapters) == 0
+    assert {id(p) for p in gen.trainable_parameters()} == {id(p) for p in gen.resampler.parameters()}
+    points, tokens, prompt = inputs()
+    lat = gen.backbone.encode_shape(points)
+    with torch.no_grad():
+        assert torch.equal(gen(lat, tokens, None), gen.backbone(lat, tokens))
+        assert gen(lat, tokens, prompt).shape == gen.backbone(lat, tokens).shape
+
+
+@pytest.mark.parametrize("fusion", FUSIONS)
+@pytest.mark.parametrize("resample_shape", [False, True])
+def test_trainable_parameters_and_gradients(fusion, resample_shape):
+    gen = tiny_generator(fusion, resample_shape=resample_shape).freeze_backbone().train()
+    trainable = {id(p) for p in gen.trainable_parameters()}
+    expect = {id(p) for m in (gen.resampler, gen.adapters) for p in m.parameters()}
+    if resample_shape:
+        expect |= {id(p) for p in gen.shape_to_media.parameters()}
+    assert trainable == expect
+    assert trainable == {id(p) for p in gen.parameters() if p.requires_grad}
+    for adapter in gen.adapters.values():  # open the gates so every adapter weight is on the gradient path
+        adapter.alpha.data.fill_(0.5)
+        adapter.beta.data.fill_(0.5)
+    points, tokens, prompt = inputs()
+    tokens[:, -3:] = EOS
+    with torch.no_grad():
+        lat = gen.backbone.encode_shape(points)
+    gen.loss(lat, tokens, prompt).backward()
+    for name, p in gen.named_parameters():
+        if id(p) in trainable:
+            assert p.grad is not None and torch.isfinite(p.grad).all(), name
+            assert p.grad.abs().sum() > 0, name
+        else:
+            assert p.grad is None, name
+
+
+def test_closed_gates_still_receive_gradient():
+    gen = tiny_generator("full").freeze_backbone().train()
+    points, tokens, prompt = inputs()
+    gen.loss(gen.backbone.encode_shape(points), tokens, prompt).backward()
+    for adapter in gen.adapters.values():
+        assert adapter.alpha.grad is not None and adapter.alpha.grad.abs() > 0
+
+
+@pytest.mark.parametrize("fusion", ["full", "prefix"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_decoding_always_yields_a_valid_tree(fusion, seed):
+    gen = tiny_generator(fusion, seed=seed)
+    points, _, prompt = inputs(seed, B=1)
+    lat = gen.backbone.encode_shape(points)
+    for kw in ({"greedy": True}, {"greedy": False}, {"greedy": False, "top_k": 5, "top_p": 0.9, "temperature": 1.5}):
+        for p in (None, prompt):
+            sk = gen.generate(lat, p, seed=seed, max_joints=12, **kw)
+            assert isinstance(sk, Skeleton) and 1 <= sk.num_joints <= 12
+            assert np.isfinite(sk.joints).all() and (np.abs(sk.joints) <= 1).all()
+
+
+def test_token_budget_closes_the_tree():
+    torch.manual_seed(0)
+    gen = SkeletonGenerator(SkeletonGeneratorConfig(backbone=tiny_backbone_config(max_tokens=24), media_dim=MEDIA_DIM))
+    points, _, prompt = inputs(B=1)
+    toks = gen.generate_tokens(gen.backbone.encode_shape(points), prompt, greedy=False, seed=3)
+    assert toks[0] == BOS and toks[-1] == EOS and len(toks) <= 24
+    SkeletonTokenizer().decode(toks)
+
+
+@pytest.mark.parametrize("fusion", ["full", "ca4", "prefix"])
+def test_kv_cache_matches_recompute(fusion):
+    gen = tiny_generator(fusion, seed=5).double()
+    points, _, prompt = inputs(B=1)
+    lat = gen.backbone.encode_shape(points.double())
+    for greedy in (True, False):
+        kw = {"greedy": greedy, "seed": 7, "max_joints": 15}
+        a = gen.generate_tokens(lat, prompt.double(), use_cache=True, **kw)
+        b = gen.generate_tokens(lat, prompt.double(), use_cache=False, **kw)
+        assert a == b
+
+
+def test_same_seed_same_skeleton():
+    gen = tiny_generator()
+    points, _, prompt = inputs(B=1)
+    lat = gen.backbone.encode_shape(points)
+    a = gen.generate(lat, prompt, greedy=False, seed=11, max_joints=10)
+    b = gen.generate(lat, prompt, greedy=False, seed=11, max_joints=10)
+    assert np.array_equal(a.joints, b.joints) and np.array_equal(a.parents, b.parents)
+
+
+def test_generate_rejects_bad_arguments():
+    gen = tiny_generator()
+    points, _, _ = inputs(B=2)
+    lat = gen.backbone.encode_shape(points)
+    with pytest.raises(RigError):
+        gen.generate(lat)  # batch of 2
+    with pytest.raises(RigError):
+        gen.generate(lat[:1], max_joints=0)
+    with pytest.raises(RigError):
+        gen.generate(lat[:1], greedy=False, temperature=0.0)
+
+
+@pytest.mark.parametrize("cls", ["generator", "backbone", "visual"])
+def test_save_load_gives_identical_output(tmp_path, cls):
+    points, tokens, prompt = inputs()
+    if cls == "visual":
+        model = VisualEncoder(VisualEncoderConfig(image_size=32, patch_size=8, hidden_size=16, num_layers=1, heads=2))
+        x = (torch.rand(2, 3, 32, 32),)
+    elif cls == "backbone":
+        model = SkeletonBackbone(tiny_backbone_config())
+        x = (model.encode_shape(points), tokens)
+    else:
+        model = tiny_generator("ca2")
+        for a in model.adapters.values():
+            a.alpha.data.fill_(0.3)
+        x = (model.backbone.encode_shape(points), tokens, prompt)
+    model.eval()
+    save_pretrained(model, model.config, tmp_path, card={"steps": 3, "metrics": {"loss": 1.5}})
+    assert {"config.json", "model.safetensors", "README.md"} <= {p.name for p in tmp_path.iterdir()}
+    assert read_config(tmp_path)["kind"] == model.kind
+    loaded = load_pretrained(type(model), tmp_path)
+    assert loaded.config == model.config
+    with torch.no_grad():
+        assert torch.equal(loaded(*x), model(*x))
+    with pytest.raises(RigError):
+        load_pretrained(ShapeEncoderHolder, tmp_path)
+
+
+class ShapeEncoderHolder(ShapeEncoder):
+    kind = "not-this-kind"
+    config_class = ShapeEncoderConfig
+
+
+def test_config_roundtrip_keeps_types():
+    cfg = SkeletonGeneratorConfig(backbone=tiny_backbone_config(), fusion="ca4")
+    assert config_from_dict(SkeletonGeneratorConfig, config_to_dict(cfg)) == cfg
+    v = config_from_dict(VisualEncoderConfig, config_to_dict(VisualEncoderConfig()))
+    assert isinstance(v.mean, tuple) and v == VisualEncoderConfig()
+    with pytest.raises(RigError):
+        config_from_dict(VisualEncoderConfig, {"no_such_field": 1})
+
+
+def test_shape_encoder_is_deterministic_and_permutation_invariant():
+    torch.manual_seed(0)
+    enc = ShapeEncoder(ShapeEncoderConfig(num_latents=16, dim=32, depth=1, heads=2)).eval()
+    points = torch.randn(2, 200, 6, dtype=torch.float64)
+    enc = enc.double()
+    perm = torch.randperm(200)
+    with torch.no_grad():
+        a, b, c = enc(points), enc(points), enc(points[:, perm])
+    assert a.shape == (2, 16, 32)
+    assert torch.equal(a, b)
+    # the latent set is the same set, in the same FPS order, whatever the input order
+    assert torch.allclose(a, c, atol=1e-10)
+
+
+def test_farthest_point_sampling():
+    xyz = torch.randn(3, 100, 3)
+    idx = farthest_point_sample(xyz, 20)
+    assert idx.shape == (3, 20)
+    assert all(len(set(row.tolist())) == 20 for row in idx)
+    far = ((xyz - xyz.mean(1, keepdim=True)) ** 2).sum(-1).argmax(1)
+    assert torch.equal(idx[:, 0], far)
+    g1, g2 = torch.Generator().manual_seed(1), torch.Generator().manual_seed(1)
+    assert torch.equal(farthest_point_sample(xyz, 20, generator=g1), farthest_point_sample(xyz, 20, generator=g2))
+
+
+def test_sample_surface_is_seeded_and_on_the_surface():
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    p1, n1 = sample_surface(mesh, 500, seed=3)
+    p2, n2 = sample_surface(mesh, 500, seed=3)
+    p3, _ = sample_surface(mesh, 500, seed=4)
+    assert p1.shape == n1.shape == (500, 3) and p1.dtype == np.float32
+    assert np.array_equal(p1, p2) and np.array_equal(n1, n2) and not np.array_equal(p1, p3)
+    r = np.linalg.norm(p1, axis=1)
+    assert (r <= 0.5 + 1e-5).all() and (r > 0.45).all()
+    assert np.allclose(np.linalg.norm(n1, axis=1), 1, atol=1e-5)
+    assert ((n1 * p1).sum(1) > 0).all()  # outward
+    with pytest.raises(RigError):
+        sample_surface(np.zeros((3, 3)), 10, faces=np.array([[0, 1, 2]]))
+
+
+def test_visual_encoder_embedded_shapes():
+    enc = VisualEncoder(VisualEncoderConfig(image_size=56, patch_size=14, hidden_size=16, num_layers=1, heads=2))
+    tok = enc.encode(torch.rand(2, 3, 80, 80))  # resized to 56 → 4×4 patches + CLS
+    assert tok.shape == (2, 17, 16) and enc.dim == 16 and enc.grid == 4
+    with pytest.raises(RigError):
+        enc.encode(torch.rand(2, 1, 56, 56))
+    with pytest.raises(RigError):
+        VisualEncoder(VisualEncoderConfig(backend="clip"))
+
+
+def test_visual_encoder_dinov2_backend_from_local_folder(tmp_path):
+    from transformers import Dinov2Config, Dinov2Model
+
+    hf = Dinov2Config(
+        hidden_size=32, num_hidden_layers=2, num_attention_heads=2, mlp_ratio=2, patch_size=14, image_size=56
+    )
+    Dinov2Model(hf).save_pretrained(tmp_path / "dino")
+    enc = VisualEncoder(VisualEncoderConfig(backend="dinov2", dinov2_path=str(tmp_path / "dino"), image_size=56)).eval()
+    with torch.no_grad():
+        tok = enc.encode(torch.rand(1, 3, 56, 56))
+    assert tok.shape == (1, 17, 32) and enc.dim == 32
+    with pytest.raises(RigError):
+        VisualEncoder(VisualEncoderConfig(backend="dinov2", dinov2_path=str(tmp_path / "missing")))
+
+
+def test_patchify_matches_vit_order():
+    img = torch.arange(2 * 3 * 8 * 8, dtype=torch.float32).view(2, 3, 8, 8)
+    p = patchify(img, 4)
+    assert p.shape == (2, 4, 48)
+    assert torch.equal(p[0, 1].view(4, 4, 3).permute(2, 0, 1), img[0, :, 0:4, 4:8])
+
+
+def test_decoding_hook_equals_adapter_forward():
+    gen = tiny_generator("full")
+    for a in gen.adapters.values():
+        a.alpha.data.fill_(0.7)
+        a.beta.data.fill_(-0.4)
+    _, _, prompt = inputs()
+    z = gen.encode_prompt(prompt)
+    h = torch.randn(2, 5, 32)
+    plain, cached = gen._hook(z), gen._decoding_hook(z)
+    with torch.no_grad():
+        for i in range(4):
+            assert torch.allclose(plain(i, h), cached(i, h), atol=1e-6)
+    assert gen._decoding_hook(None) is None
+
+
+def test_from_backbone_copies_weights():
+    torch.manual_seed(1)
+    bb = SkeletonBackbone(tiny_backbone_config()).eval()
+    gen = SkeletonGenerator.from_backbone(bb, media_dim=MEDIA_DIM, fusion="ca2").eval()
+    points, tokens, prompt = inputs()
+    with torch.no_grad():
+        lat = bb.encode_shape(points)
+        assert torch.equal(gen(lat, tokens, prompt), bb(lat, tokens))

@@ -1,0 +1,193 @@
+"""Training jobs on tiny stand-in data: outputs, frozen parts, exact resume, CLI dispatch, DDP."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from viprig.hub import config_to_dict, load_pretrained, save_pretrained
+from viprig.models.shape_encoder import ShapeEncoderConfig
+from viprig.models.skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig
+from viprig.models.skeleton_generator import SkeletonGenerator
+from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
+from viprig.skeleton import Skeleton
+from viprig.train.loop import TrainConfig, batch_indices, job_config
+from viprig.train.skeleton import SkeletonAdaptersJob, SkeletonBackboneJob, train_adapters, train_backbone
+from viprig.train.visual import VisualEncoderJob, random_masks, train_visual
+
+torch.set_num_threads(1)
+REPO = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class FakeSample:
+    """Stand-in for a SynthRig sample: a capsule with a random chain-and-branch skeleton."""
+
+    mesh: trimesh.Trimesh
+    skeleton: Skeleton
+    weights: np.ndarray
+
+
+def fake_samples(n: int = 4) -> list[FakeSample]:
+    rng = np.random.default_rng(0)
+    out = []
+    for i in range(n):
+        mesh = trimesh.creation.capsule(height=1.0 + 0.1 * i, radius=0.3, count=[8, 8])
+        J = 3 + i
+        joints = rng.uniform(-0.8, 0.8, (J, 3))
+        parents = np.array([-1] + [int(rng.integers(0, j)) for j in range(1, J)])
+        w = rng.random((len(mesh.vertices), J))
+        out.append(FakeSample(mesh, Skeleton(joints, parents), w / w.sum(1, keepdims=True)))
+    return out
+
+
+def tiny_backbone_config() -> SkeletonBackboneConfig:
+    shape = ShapeEncoderConfig(num_points=64, num_latents=8, dim=16, depth=1, heads=2, num_freqs=4)
+    return SkeletonBackboneConfig(shape=shape, dim=32, depth=2, heads=2, max_tokens=64)
+
+
+def tiny_train(steps: int = 3, **kw) -> TrainConfig:
+    return TrainConfig(**{"steps": steps, "batch_size": 2, "log_every": 1, "ckpt_every": 2, "progress": False, **kw})
+
+
+def tiny_visual_config() -> VisualEncoderConfig:
+    return VisualEncoderConfig(image_size=32, patch_size=8, hidden_size=16, num_layers=1, heads=2)
+
+
+def fake_prompts(sample, seeds):
+    return torch.stack([torch.rand(3, 32, 32, generator=torch.Generator().manual_seed(s)) for s in seeds])
+
+
+def test_batch_indices_cover_epochs_and_split_ranks():
+    seen = [i for s in range(5) for i in batch_indices(10, s, rank=0, world=1, batch_size=2, seed=0)]
+    assert sorted(seen) == list(range(10))
+    a = batch_indices(10, 0, rank=0, world=2, batch_size=2, seed=0)
+    b = batch_indices(10, 0, rank=1, world=2, batch_size=2, seed=0)
+    assert not set(a) & set(b)
+
+
+def test_job_config_overrides(tmp_path):
+    cfg_file = tmp_path / "c.json"
+    cfg_file.write_text(json.dumps({"train": {"steps": 7}, "model": {"shape": {"dim": 64}}}))
+    cfg = job_config(SkeletonBackboneJob, str(cfg_file), ["train.lr=0.01", "model.depth=3", "split=val"], data="D")
+    assert (cfg.train.steps, cfg.train.lr, cfg.model.depth, cfg.model.shape.dim) == (7, 0.01, 3, 64)
+    assert (cfg.split, cfg.data) == ("val", "D")
+    with pytest.raises(ValueError):
+        job_config(SkeletonBackboneJob, None, ["train.nope=1"])
+
+
+def test_backbone_job_writes_model_log_and_resumes_exactly(tmp_path):
+    samples = fake_samples()
+    full = SkeletonBackboneJob(model=tiny_backbone_config(), train=tiny_train(4), out=str(tmp_path / "a"))
+    summary = train_backbone(full, samples)
+    assert summary["steps"] == 4
+    out = Path(full.out)
+    assert {"config.json", "model.safetensors", "README.md", "checkpoint.pt", "log.jsonl"} <= {
+        p.name for p in out.iterdir()
+    }
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [1, 2, 3, 4] and all(np.isfinite(r["loss"]) for r in log)
+    assert "steps | 4" in (out / "README.md").read_text()
+    a = load_pretrained(SkeletonBackbone, out)
+
+    # same run, paused after 2 steps and resumed: bit-identical weights
+    half = SkeletonBackboneJob(model=tiny_backbone_config(), train=tiny_train(4, stop_at=2), out=str(tmp_path / "b"))
+    train_backbone(half, samples)
+    half.train.stop_at = 0
+    train_backbone(half, samples, resume=True)
+    b = load_pretrained(SkeletonBackbone, half.out)
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(va, vb), k
+
+
+@pytest.fixture()
+def frozen_parts(tmp_path):
+    torch.manual_seed(0)
+    backbone = SkeletonBackbone(tiny_backbone_config())
+    visual = VisualEncoder(tiny_visual_config())
+    save_pretrained(backbone, backbone.config, tmp_path / "bb", {})
+    save_pretrained(visual, visual.config, tmp_path / "vis", {})
+    return backbone, tmp_path / "bb", tmp_path / "vis"
+
+
+def test_adapter_job_trains_only_resampler_and_adapters(tmp_path, frozen_parts):
+    backbone, bb, vis = frozen_parts
+    job = SkeletonAdaptersJob(train=tiny_train(3), backbone=str(bb), visual=str(vis), out=str(tmp_path / "ad"))
+    job.model.num_queries, job.model.resampler_depth = 4, 1
+    train_adapters(job, fake_samples(), prompt_fn=fake_prompts)
+    assert (tmp_path / "ad" / "features.pt").is_file()
+    gen = load_pretrained(SkeletonGenerator, tmp_path / "ad")
+    for k, v in backbone.state_dict().items():
+        assert torch.equal(gen.backbone.state_dict()[k], v), k
+    assert {k.split(".")[0] for k in gen.state_dict()} == {"backbone", "resampler", "adapters"}
+    assert all(float(a.alpha.detach().abs()) > 0 for a in gen.adapters.values())  # the gates opened: adapters trained
+    # the optimizer held only the trainable parameters
+    ckpt = torch.load(tmp_path / "ad" / "checkpoint.pt", weights_only=False)
+    n_opt = sum(len(g["params"]) for g in ckpt["optimizer"]["param_groups"])
+    assert n_opt == len(gen.trainable_parameters())
+    # the trained generator decodes
+    points = torch.randn(1, 64, 6)
+    sk = gen.generate(gen.backbone.encode_shape(points), torch.randn(1, 17, 16), greedy=False, max_joints=8)
+    assert 1 <= sk.num_joints <= 8
+
+
+def test_visual_job_pretrains_embedded_encoder(tmp_path):
+    job = VisualEncoderJob(model=tiny_visual_config(), train=tiny_train(3), out=str(tmp_path / "v"))
+    summary = train_visual(job, fake_samples(3), images_fn=lambda s, seed: fake_prompts(s, [seed, seed + 1]))
+    assert summary["num_examples"] == 6 and np.isfinite(summary["final_loss"])
+    enc = load_pretrained(VisualEncoder, tmp_path / "v")
+    assert enc.encode(torch.rand(1, 3, 32, 32)).shape == (1, 17, 16)
+    m = random_masks([0, 1], 16, 0.5, seed=0)
+    assert m.shape == (2, 16) and (m.sum(1) == 8).all() and torch.equal(m, random_masks([0, 1], 16, 0.5, seed=0))
+
+
+def test_cli_dispatch(tmp_path, monkeypatch):
+    import viprig.train.skeleton as sk
+    from viprig.train.__main__ import main
+
+    monkeypatch.setattr(sk, "load_synth", lambda data, split, n: fake_samples(3))
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(
+        json.dumps({"model": config_to_dict(tiny_backbone_config()), "train": config_to_dict(tiny_train(2))})
+    )
+    out = tmp_path / "cli"
+    summary = main(
+        ["skeleton-backbone", "--config", str(cfg), "--set", "train.lr=0.001", "--data", "x", "--out", str(out)]
+    )
+    assert summary["steps"] == 2 and (out / "model.safetensors").is_file()
+
+
+DDP_SCRIPT = """
+import sys, torch
+sys.path.insert(0, {tests!r}); sys.path.insert(0, {repo!r})
+torch.set_num_threads(1)
+from test_train import fake_samples, tiny_backbone_config, tiny_train
+from viprig.train.skeleton import SkeletonBackboneJob, train_backbone
+job = SkeletonBackboneJob(model=tiny_backbone_config(), train=tiny_train(2), out={out!r})
+s = train_backbone(job, fake_samples())
+assert s["world"] == 2, s
+"""
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes(tmp_path):
+    script = tmp_path / "ddp.py"
+    out = tmp_path / "ddp"
+    script.write_text(textwrap.dedent(DDP_SCRIPT.format(tests=str(REPO / "tests"), repo=str(REPO), out=str(out))))
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29517", str(script)]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert (out / "model.safetensors").is_file()
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [1, 2]

@@ -1,0 +1,348 @@
+"""Prompt-conditioned skeleton generator (paper §3.1): frozen backbone + `R_skel` + gated skeleton adapters.
+
+The skeletal prompt's dense visual tokens ``E_vis(I_skel)`` are compressed by the Perceiver Resampler
+`R_skel` into K tokens ``Z_skel``; Visual-Guided Skeleton Adapters inject them after backbone layers:
+``H + tanh(α)·CrossAttn(H, Z, Z)`` then ``+ tanh(β)·FFN``. Fusion variants (paper ablation):
+
+- ``full``: an adapter after every layer (the method);
+- ``ca2`` / ``ca4``: after every 2nd / 4th layer;
+- ``prefix``: no adapters; ``Z`` is placed after the shape prefix, and only the resampler trains.
+
+With ``prompt_tokens=None`` the generator is exactly the backbone (the paper's UniRig row and the
+app's "auto rig"). Decoding is grammar-constrained (`viprig.tokenizer.GrammarState`), seeded through
+a private `torch.Generator`, and uses one KV cache per layer; a cache-free path exists for checks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..errors import RigError
+from ..skeleton import MAX_JOINTS, Skeleton
+from ..tokenizer import SkeletonTokenizer
+from .adapters import GatedAdapter, PerceiverResampler
+from .skeleton_backbone import Hook, SkeletonBackbone, SkeletonBackboneConfig, next_token_loss
+
+FUSIONS = ("full", "ca2", "ca4", "prefix")
+MAX_BONE_TOKENS = 7  # BRANCH + 3 parent bins + 3 joint bins
+
+
+@dataclass
+class SkeletonGeneratorConfig:
+    """Backbone plus the prompt-conditioning parts that train in the adapter stage.
+
+    Attributes:
+        backbone: the frozen backbone's config.
+        fusion: how ``Z_skel`` enters the backbone, one of ``FUSIONS``.
+        media_dim: width C of the visual encoder's tokens.
+        num_queries: K, resampler output tokens.
+        resampler_depth: resampler layers.
+        resampler_heads: resampler attention heads.
+        adapter_heads: adapter cross-attention heads.
+        adapter_ff_mult: adapter feed-forward expansion.
+        resample_shape: also give the resampler the shape latents (projected to ``media_dim``) as keys
+            and values next to the visual tokens; off by default, as in the paper, where
+            ``Z = R_skel(E_vis(I))``.
+    """
+
+    backbone: SkeletonBackboneConfig = field(default_factory=SkeletonBackboneConfig)
+    fusion: str = "full"
+    media_dim: int = 128
+    num_queries: int = 32
+    resampler_depth: int = 2
+    resampler_heads: int = 4
+    adapter_heads: int = 4
+    adapter_ff_mult: int = 2
+    resample_shape: bool = False
+
+
+def adapter_layers(fusion: str, depth: int) -> list[int]:
+    """Backbone layers followed by an adapter for a fusion variant (ca-k: layers k-1, 2k-1, …)."""
+    if fusion not in FUSIONS:
+        raise RigError(f"Unknown fusion variant {fusion!r}; choose one of {FUSIONS}.")
+    every = {"full": 1, "ca2": 2, "ca4": 4}.get(fusion)
+    return [] if every is None else [i for i in range(depth) if (i + 1) % every == 0]
+
+
+class SkeletonGenerator(nn.Module):
+    """`SkeletonBackbone` + `R_skel` + adapters, with grammar-constrained decoding.
+
+    Args:
+        config: see `SkeletonGeneratorConfig`.
+    """
+
+    kind = "skeleton-generator"
+    config_class = SkeletonGeneratorConfig
+
+    def __init__(self, config: SkeletonGeneratorConfig) -> None:
+        super().__init__()
+        self.config = config
+        c, b = config, config.backbone
+        self.backbone = SkeletonBackbone(b)
+        self.resampler = PerceiverResampler(
+            dim=b.dim,
+            media_dim=c.media_dim,
+            num_queries=c.num_queries,
+            depth=c.resampler_depth,
+            heads=c.resampler_heads,
+        )
+        self.shape_to_media = nn.Linear(b.shape.dim, c.media_dim) if c.resample_shape else None
+        self.adapters = nn.ModuleDict(
+            {
+                str(i): GatedAdapter(dim=b.dim, context_dim=b.dim, heads=c.adapter_heads, ff_mult=c.adapter_ff_mult)
+                for i in adapter_layers(c.fusion, b.depth)
+            }
+        )
+
+    @classmethod
+    def from_backbone(cls, backbone: SkeletonBackbone, **fields) -> SkeletonGenerator:
+        """A generator holding a copy of ``backbone``'s weights, with fresh (identity) resampler and adapters.
+
+        Args:
+            backbone: a trained backbone.
+            **fields: other `SkeletonGeneratorConfig` fields (``fusion``, ``media_dim``, …).
+
+        Returns:
+            The generator; until its adapters are trained it decodes exactly like the backbone.
+        """
+        gen = cls(SkeletonGeneratorConfig(backbone=backbone.config, **fields))
+        gen.backbone.load_state_dict(backbone.state_dict())
+        return gen
+
+    # ----------------------------------------------------------------------------------------- parts
+
+    def freeze_backbone(self) -> SkeletonGenerator:
+        """Freeze the backbone (and its shape encoder) once, for adapter training; returns self."""
+        self.backbone.requires_grad_(False)
+        return self
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """The parameters of the adapter stage: resampler, adapters (and the shape projection)."""
+        mods = [self.resampler, self.adapters] + ([self.shape_to_media] if self.shape_to_media is not None else [])
+        return [p for m in mods for p in m.parameters()]
+
+    def encode_prompt(self, prompt_tokens: torch.Tensor, shape_latents: torch.Tensor | None = None) -> torch.Tensor:
+        """``Z_skel = R_skel(E_vis(I))``.
+
+        Args:
+            prompt_tokens: (B, M, media_dim) visual tokens of the skeletal prompt.
+            shape_latents: (B, L, Ds), used only with ``resample_shape``.
+
+        Returns:
+            (B, K, D) conditioning tokens.
+        """
+        media = prompt_tokens
+        if self.shape_to_media is not None:
+            if shape_latents is None:
+                raise ValueError("resample_shape needs the shape latents")
+            media = torch.cat([media, self.shape_to_media(shape_latents)], dim=1)  # (B, M + L, C)
+        return self.resampler(media)
+
+    def _prefix(self, shape_latents: torch.Tensor, z: torch.Tensor | None) -> torch.Tensor:
+        prefix = self.backbone.embed_prefix(shape_latents)  # (B, L, D)
+        if z is not None and self.config.fusion == "prefix":
+            prefix = torch.cat([prefix, z], dim=1)  # (B, L + K, D)
+        return prefix
+
+    def _hook(self, z: torch.Tensor | None) -> Hook | None:
+        if z is None or len(self.adapters) == 0:
+            return None
+
+        def hook(i: int, h: torch.Tensor) -> torch.Tensor:
+            key = str(i)
+            return self.adapters[key](h, z) if key in self.adapters else h
+
+        return hook
+
+    def _decoding_hook(self, z: torch.Tensor | None) -> Hook | None:
+        """`_hook` for KV-cache decoding: each adapter's keys/values of ``Z`` are computed once, not per token."""
+        if z is None or len(self.adapters) == 0:
+            return None
+        kv = {}
+        for key, ad in self.adapters.items():
+            k, v = ad.attn.to_kv(z).chunk(2, dim=-1)  # (B, K, D) each
+            heads = ad.attn.heads
+            kv[key] = tuple(t.view(t.shape[0], t.shape[1], heads, -1).transpose(1, 2) for t in (k, v))  # (B, H, K, d)
+
+        def hook(i: int, h: torch.Tensor) -> torch.Tensor:
+            key = str(i)
+            if key not in kv:
+                return h
+            ad = self.adapters[key]
+            B, N, D = h.shape
+            q = ad.attn.to_q(ad.norm(h)).view(B, N, ad.attn.heads, -1).transpose(1, 2)  # (B, H, N, d)
+            att = F.scaled_dot_product_attention(q, *kv[key]).transpose(1, 2).reshape(B, N, D)
+            h = h + ad.alpha.tanh() * ad.attn.to_out(att)  # the same update as GatedAdapter.forward
+            return h + ad.beta.tanh() * ad.ff(h)
+
+        return hook
+
+    # ------------------------------------------------------------------------------------- training
+
+    def forward(
+        self, shape_latents: torch.Tensor, tokens: torch.Tensor, prompt_tokens: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Teacher-forced logits.
+
+        Args:
+            shape_latents: (B, L, Ds) shape latents F_G.
+            tokens: (B, T) input tokens (BOS …), PAD at the end.
+            prompt_tokens: (B, M, media_dim) E_vis tokens, or None for the backbone alone.
+
+        Returns:
+            (B, T, V) logits; position t predicts token t + 1.
+        """
+        z = None if prompt_tokens is None else self.encode_prompt(prompt_tokens, shape_latents)
+        prefix = self._prefix(shape_latents, z)
+        x = torch.cat([prefix, self.backbone.embed_tokens(tokens)], dim=1)  # (B, P + T, D)
+        h = self.backbone.run(x, hook=self._hook(z))
+        return self.backbone.logits(h[:, prefix.shape[1] :])
+
+    def loss(
+        self, shape_latents: torch.Tensor, tokens: torch.Tensor, prompt_tokens: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Next-token cross-entropy of full sequences (B, T) ``[BOS … EOS PAD…]``, PAD ignored."""
+        logits = self.forward(shape_latents, tokens[:, :-1], prompt_tokens)
+        return next_token_loss(logits, tokens[:, 1:], self.config.backbone.pad_id)
+
+    # ------------------------------------------------------------------------------------- decoding
+
+    @torch.no_grad()
+    def generate_tokens(
+        self,
+        shape_latents: torch.Tensor,
+        prompt_tokens: torch.Tensor | None = None,
+        *,
+        greedy: bool = True,
+        temperature: float = 1.0,
+        top_k: int = 0,
+        top_p: float = 1.0,
+        seed: int = 0,
+        max_joints: int | None = None,
+        use_cache: bool = True,
+    ) -> list[int]:
+        """Decode one token sequence ``[BOS, …, EOS]``; see `generate` for the arguments."""
+        if shape_latents.ndim == 2:
+            shape_latents = shape_latents[None]
+        if prompt_tokens is not None and prompt_tokens.ndim == 2:
+            prompt_tokens = prompt_tokens[None]
+        if shape_latents.shape[0] != 1 or (prompt_tokens is not None and prompt_tokens.shape[0] != 1):
+            raise RigError("generate decodes one mesh at a time; pass a batch of size 1.")
+        if not greedy and temperature <= 0:
+            raise RigError(f"temperature must be positive for sampling; got {temperature}.")
+        b = self.config.backbone
+        max_joints = MAX_JOINTS if max_joints is None else int(max_joints)
+        if not 1 <= max_joints <= MAX_JOINTS:
+            raise RigError(f"max_joints must lie in [1, {MAX_JOINTS}]; got {max_joints}.")
+        grammar = SkeletonTokenizer(max_joints).grammar()
+        if b.vocab_size != len(grammar.mask()):
+            raise RigError(
+                f"The backbone's vocabulary ({b.vocab_size}) is not the tokenizer's ({len(grammar.mask())})."
+            )
+        gen = torch.Generator().manual_seed(int(seed))  # CPU: the same seed gives the same skeleton anywhere
+
+        z = None if prompt_tokens is None else self.encode_prompt(prompt_tokens, shape_latents)
+        prefix = self._prefix(shape_latents, z)
+        hook = self._decoding_hook(z) if use_cache else self._hook(z)
+        caches = [{} for _ in self.backbone.blocks] if use_cache else None
+        tokens = [b.bos_id]
+        grammar.step(b.bos_id)
+        x = torch.cat([prefix, self.backbone.embed_tokens(torch.tensor([tokens], device=prefix.device))], dim=1)
+        h = self.backbone.run(x, caches=caches, hook=hook)[0, -1]  # (D,)
+        while True:
+            mask = torch.from_numpy(grammar.mask().copy())
+            if grammar.at_joint_boundary and len(tokens) + MAX_BONE_TOKENS + 1 > b.max_tokens:
+                mask = torch.zeros_like(mask)  # another bone might not fit the position table: stop here
+                mask[b.eos_id] = True
+            if not mask.any():
+                raise RigError(f"Skeleton decoding reached a state with no allowed token after {len(tokens)} tokens.")
+            logits = self.backbone.logits(h).float().cpu()  # (V,)
+            tok = _pick(logits, mask, greedy=greedy, temperature=temperature, top_k=top_k, top_p=top_p, gen=gen)
+            grammar.step(tok)
+            tokens.append(tok)
+            if tok == b.eos_id:
+                return tokens
+            if len(tokens) >= b.max_tokens:
+                raise RigError(f"Skeleton decoding ran past max_tokens={b.max_tokens} without closing the tree.")
+            if use_cache:
+                x = self.backbone.embed_tokens(torch.tensor([[tok]], device=prefix.device), len(tokens) - 1)
+                h = self.backbone.run(x, caches=caches, hook=hook)[0, -1]
+            else:  # recompute the whole sequence: the reference the KV cache must match
+                x = torch.cat([prefix, self.backbone.embed_tokens(torch.tensor([tokens], device=prefix.device))], 1)
+                h = self.backbone.run(x, hook=hook)[0, -1]
+
+    def generate(
+        self,
+        shape_latents: torch.Tensor,
+        prompt_tokens: torch.Tensor | None = None,
+        *,
+        greedy: bool = True,
+        temperature: float = 1.0,
+        top_k: int = 0,
+        top_p: float = 1.0,
+        seed: int = 0,
+        max_joints: int | None = None,
+        use_cache: bool = True,
+    ) -> Skeleton:
+        """Generate a skeleton in the [-1, 1] frame.
+
+        Args:
+            shape_latents: (1, L, Ds) or (L, Ds) shape latents of the mesh.
+            prompt_tokens: (1, M, media_dim) E_vis tokens of the skeletal prompt; None runs the
+                backbone alone (adapters off).
+            greedy: take the most likely allowed token; otherwise sample.
+            temperature: softmax temperature when sampling.
+            top_k: keep the k most likely allowed tokens when sampling (0: all).
+            top_p: nucleus mass kept when sampling (1: all).
+            seed: seeds a private CPU `torch.Generator`; the same seed gives the same skeleton.
+            max_joints: joint budget; at the budget the tree is closed with EOS.
+            use_cache: KV-cache decoding (default); False recomputes the full sequence every step.
+
+        Returns:
+            A valid `Skeleton` (joints numbered in sequence order, root 0).
+
+        Raises:
+            RigError: for bad arguments, or when decoding cannot close the tree.
+        """
+        tokens = self.generate_tokens(
+            shape_latents,
+            prompt_tokens,
+            greedy=greedy,
+            temperature=temperature,
+            top_k=top_k,
+            top_p=top_p,
+            seed=seed,
+            max_joints=max_joints,
+            use_cache=use_cache,
+        )
+        return SkeletonTokenizer(max_joints or MAX_JOINTS).decode(tokens)
+
+
+def _pick(
+    logits: torch.Tensor,  # (V,)
+    mask: torch.Tensor,  # (V,) bool, True = allowed
+    *,
+    greedy: bool,
+    temperature: float,
+    top_k: int,
+    top_p: float,
+    gen: torch.Generator,
+) -> int:
+    logits = logits.masked_fill(~mask, float("-inf"))
+    if greedy:
+        return int(logits.argmax())
+    logits = logits / temperature
+    if top_k > 0:
+        kth = torch.topk(logits, min(top_k, int(mask.sum()))).values[-1]
+        logits = logits.masked_fill(logits < kth, float("-inf"))
+    probs = torch.softmax(logits, dim=-1)
+    if top_p < 1.0:
+        sorted_p, order = probs.sort(descending=True)
+        # drop a token when the mass before it already reaches top_p (the most likely one always stays)
+        drop = (sorted_p.cumsum(0) - sorted_p) >= top_p
+        probs = probs.scatter(0, order, sorted_p.masked_fill(drop, 0.0))
+    return int(torch.multinomial(probs, 1, generator=gen))

@@ -1,0 +1,401 @@
+"""Skinning backbone: Puppeteer's dual-stream point–joint matcher (paper §3.2; Song et al. 2025).
+
+Two streams are encoded independently and then exchange context:
+
+- **point stream**: each query point (a mesh vertex, or a surface sample) is embedded from Fourier
+  features of its position plus its normal and attends to the shape latents ``F_G``;
+- **joint stream**: each joint is embedded from ``(parent_xyz, joint_xyz, mean_child_offset)`` and
+  runs self-attention with a learned graph-hop bias (Puppeteer's topology-aware attention) and
+  cross-attention to the shape latents;
+- **JPCA** (Joint–Point Cross-Attention): joints attend to the points, then points attend to the
+  updated joints;
+- **head**: ``w_ij = softmax_j(γ · cos(f_P,i, f_J,j))`` with ``γ = |scale| + 1e-9``.
+
+Weight convention (glTF/Blender, DESIGN §3): joint j's weight is the influence of j's own
+transform, so j owns the bone from j to its children and a leaf owns the tip beyond it. The 6-D
+``(parent, joint)`` input alone describes the bone *into* j; the extra mean-child-offset feature
+(zero for a leaf) describes the bone(s) j owns, so the convention is learnable from a single token.
+
+Memory: points only read from the shape latents and the joints, so the point stream and the
+point→joint attention are exact when computed in chunks. The joint→point attention reads *all*
+context points; it is computed with a streaming (online) softmax over chunks of the context set,
+which is exact up to float rounding, so memory is O(chunk·(L + J)) per step plus O(N·D) for the
+stored point features. The context set defaults to the query points; `predict_weights` passes a
+fixed subsample of the vertices instead so that joint features do not depend on vertex density.
+
+The backbone exposes four injection points (`Injection`) used by the rigidity adapters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .layers import Attention, Block, FeedForward, FourierEmbed
+from .shape_encoder import ShapeEncoder, ShapeEncoderConfig
+
+MAX_HOP = 9  # hop distances are clamped to 0..MAX_HOP (Puppeteer)
+JOINT_INPUT_DIM = 9  # parent xyz, joint xyz, mean child offset
+POINT_INPUT_DIM = 6  # xyz, normal
+
+
+@dataclass
+class SkinningBackboneConfig:
+    """Sizes of the skinning backbone (CPU defaults; every width/depth is a field).
+
+    Attributes:
+        shape: the shape encoder whose latents ``F_G`` the streams read (trained jointly, or copied
+            from the skeleton backbone and frozen; see `viprig.train.skinning`).
+        dim: width of both streams.
+        heads: attention heads everywhere.
+        point_depth: point→shape blocks in the point stream.
+        joint_depth: (hop-biased self-attention + joint→shape) layers in the joint stream.
+        jpca_depth: Joint–Point Cross-Attention layers (joint→point then point→joint each).
+        point_freqs: Fourier octaves for point positions.
+        joint_freqs: Fourier octaves for joint inputs.
+        ff_mult: FFN expansion.
+        hop_embed_dim: width of the hop-distance embedding before its per-head projection.
+        hop_scale_init: initial learnable scale of the hop bias (Puppeteer: 0.1).
+        logit_scale_init: initial γ; learnable while pretraining, frozen afterwards.
+    """
+
+    shape: ShapeEncoderConfig = field(default_factory=ShapeEncoderConfig)
+    dim: int = 128
+    heads: int = 4
+    point_depth: int = 1
+    joint_depth: int = 2
+    jpca_depth: int = 1
+    point_freqs: int = 6
+    joint_freqs: int = 4
+    ff_mult: int = 4
+    hop_embed_dim: int = 32
+    hop_scale_init: float = 0.1
+    logit_scale_init: float = 10.0
+
+
+@dataclass
+class Injection:
+    """Callables applied at the backbone's injection points; None = identity.
+
+    ``pre_point`` / ``pre_joint`` act on the stream outputs before JPCA, ``post_point`` /
+    ``post_joint`` on the JPCA outputs before matching (all (B, n, D) → (B, n, D)). ``gamma``
+    maps the final point features (B, n, D) to a positive per-point multiplier of γ (B, n).
+    Every callable must act on each point independently, so that chunking stays exact.
+    """
+
+    pre_point: Callable[[torch.Tensor], torch.Tensor] | None = None
+    pre_joint: Callable[[torch.Tensor], torch.Tensor] | None = None
+    post_point: Callable[[torch.Tensor], torch.Tensor] | None = None
+    post_joint: Callable[[torch.Tensor], torch.Tensor] | None = None
+    gamma: Callable[[torch.Tensor], torch.Tensor] | None = None
+
+
+def _apply(fn: Callable[[torch.Tensor], torch.Tensor] | None, x: torch.Tensor) -> torch.Tensor:
+    return x if fn is None else fn(x)
+
+
+def _chunks(n: int, chunk: int | None) -> Iterator[slice]:
+    step = n if not chunk or chunk >= n else chunk
+    for s in range(0, n, step):
+        yield slice(s, min(n, s + step))
+
+
+def joint_inputs(skeleton) -> np.ndarray:
+    """Per-joint input features of a `viprig.Skeleton`.
+
+    Args:
+        skeleton: the joint tree (model frame).
+
+    Returns:
+        (J, 9) float32: parent xyz (the root's parent is itself), joint xyz, and the mean offset
+        from the joint to its children (zeros for a leaf).
+    """
+    joints = skeleton.joints.astype(np.float32)
+    parents = skeleton.parents
+    par = joints[np.where(parents >= 0, parents, np.arange(len(parents)))]
+    child_sum = np.zeros_like(joints)
+    count = np.zeros(len(joints), np.float32)
+    for p, c in skeleton.bones:
+        child_sum[p] += joints[c] - joints[p]
+        count[p] += 1
+    child_mean = child_sum / np.maximum(count, 1)[:, None]
+    return np.concatenate([par, joints, child_mean], axis=1).astype(np.float32)
+
+
+def joint_hops(skeleton) -> np.ndarray:
+    """(J, J) int64 graph-hop distances clamped to 0..9 (the topology-bias input)."""
+    return np.clip(skeleton.hop_distances(), 0, MAX_HOP).astype(np.int64)
+
+
+class HopBias(nn.Module):
+    """Graph-hop distance → additive per-head attention bias, times a learnable scale."""
+
+    def __init__(self, *, heads: int, embed_dim: int, scale_init: float) -> None:
+        super().__init__()
+        self.embed = nn.Embedding(MAX_HOP + 1, embed_dim)
+        self.proj = nn.Linear(embed_dim, heads)
+        self.scale = nn.Parameter(torch.tensor(float(scale_init)))
+
+    def forward(self, hops: torch.Tensor) -> torch.Tensor:  # (B, J, J) long -> (B, H, J, J)
+        b = self.proj(self.embed(hops.clamp(0, MAX_HOP)))  # (B, J, J, H)
+        return self.scale * b.permute(0, 3, 1, 2)
+
+
+class JointLayer(nn.Module):
+    """Hop-biased joint self-attention then joint→shape cross-attention (each with its FFN)."""
+
+    def __init__(self, cfg: SkinningBackboneConfig) -> None:
+        super().__init__()
+        self.hop = HopBias(heads=cfg.heads, embed_dim=cfg.hop_embed_dim, scale_init=cfg.hop_scale_init)
+        self.self_block = Block(dim=cfg.dim, heads=cfg.heads, ff_mult=cfg.ff_mult)
+        self.shape_block = Block(dim=cfg.dim, heads=cfg.heads, context_dim=cfg.shape.dim, ff_mult=cfg.ff_mult)
+
+    def forward(self, f_j: torch.Tensor, hops: torch.Tensor, mask: torch.Tensor, latents: torch.Tensor) -> torch.Tensor:
+        f_j = self.self_block(f_j, bias=self.hop(hops), key_mask=mask)
+        return self.shape_block(f_j, latents)
+
+
+class JPCALayer(nn.Module):
+    """One Joint–Point Cross-Attention step: joints read all points, then points read the joints."""
+
+    def __init__(self, cfg: SkinningBackboneConfig) -> None:
+        super().__init__()
+        self.heads = cfg.heads
+        self.j_norm = nn.LayerNorm(cfg.dim)
+        self.p_ctx_norm = nn.LayerNorm(cfg.dim)
+        self.j2p = Attention(dim=cfg.dim, heads=cfg.heads)
+        self.j_ff = FeedForward(dim=cfg.dim, mult=cfg.ff_mult)
+        self.p2j = Block(dim=cfg.dim, heads=cfg.heads, context_dim=cfg.dim, ff_mult=cfg.ff_mult)
+
+    def joints_from_points(self, f_j: torch.Tensor, point_chunks: Iterator[torch.Tensor]) -> torch.Tensor:
+        """Joint→point attention with an online softmax over point chunks (exact for any chunking).
+
+        Args:
+            f_j: (B, J, D) joint features.
+            point_chunks: iterator of (B, n, D) point-feature chunks covering the context set.
+
+        Returns:
+            (B, J, D) updated joint features.
+        """
+        B, J, D = f_j.shape
+        H = self.heads
+        q = self.j2p.to_q(self.j_norm(f_j)).view(B, J, H, -1).transpose(1, 2)  # (B, H, J, d)
+        q = q * q.shape[-1] ** -0.5
+        m = torch.full((B, H, J, 1), -torch.inf, dtype=q.dtype, device=q.device)  # running max
+        denom = torch.zeros_like(m)
+        acc = torch.zeros_like(q)  # (B, H, J, d)
+        for f_p in point_chunks:
+            k, v = self.j2p.to_kv(self.p_ctx_norm(f_p)).chunk(2, dim=-1)
+            k = k.view(B, -1, H, q.shape[-1]).transpose(1, 2)  # (B, H, n, d)
+            v = v.view(B, -1, H, q.shape[-1]).transpose(1, 2)
+            s = q @ k.transpose(-1, -2)  # (B, H, J, n)
+            m_new = torch.maximum(m, s.amax(-1, keepdim=True))
+            p = torch.exp(s - m_new)
+            corr = torch.exp(m - m_new)
+            denom = denom * corr + p.sum(-1, keepdim=True)
+            acc = acc * corr + p @ v
+            m = m_new
+        out = (acc / denom).transpose(1, 2).reshape(B, J, D)
+        f_j = f_j + self.j2p.to_out(out)
+        return f_j + self.j_ff(f_j)
+
+    def points_from_joints(self, f_p: torch.Tensor, f_j: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """(B, n, D) points attend to (B, J, D) joints (padding masked) → (B, n, D)."""
+        return self.p2j(f_p, f_j, key_mask=mask)
+
+
+class SkinningBackbone(nn.Module):
+    """Puppeteer-style point–joint matcher producing per-point skinning weights.
+
+    Args:
+        config: `SkinningBackboneConfig`.
+    """
+
+    kind = "skinning-backbone"
+    config_class = SkinningBackboneConfig
+
+    def __init__(self, config: SkinningBackboneConfig) -> None:
+        super().__init__()
+        self.config = cfg = config
+        self.shape_encoder = ShapeEncoder(cfg.shape)
+        self.point_embed = FourierEmbed(in_dim=3, dim=cfg.dim, num_freqs=cfg.point_freqs)
+        self.normal_embed = nn.Linear(3, cfg.dim)
+        self.point_layers = nn.ModuleList(
+            Block(dim=cfg.dim, heads=cfg.heads, context_dim=cfg.shape.dim, ff_mult=cfg.ff_mult)
+            for _ in range(cfg.point_depth)
+        )
+        self.joint_embed = FourierEmbed(in_dim=JOINT_INPUT_DIM, dim=cfg.dim, num_freqs=cfg.joint_freqs)
+        self.joint_layers = nn.ModuleList(JointLayer(cfg) for _ in range(cfg.joint_depth))
+        self.jpca = nn.ModuleList(JPCALayer(cfg) for _ in range(cfg.jpca_depth))
+        self.logit_scale = nn.Parameter(torch.tensor(float(cfg.logit_scale_init)))
+
+    def encode_shape(self, points: torch.Tensor, *, generator: torch.Generator | None = None) -> torch.Tensor:
+        """(B, N, 6) surface samples (xyz + normal) → (B, L, shape.dim) shape latents F_G."""
+        return self.shape_encoder(points, generator=generator)
+
+    @property
+    def gamma(self) -> torch.Tensor:
+        """The matching temperature γ = |scale| + 1e-9 (scalar tensor)."""
+        return self.logit_scale.abs() + 1e-9
+
+    # --- the two streams -------------------------------------------------------------------------
+    def point_stream(self, points: torch.Tensor, latents: torch.Tensor, *, chunk: int | None = None) -> torch.Tensor:
+        """Encode query points; exact under chunking since each point only reads the latents.
+
+        Args:
+            points: (B, N, 6) xyz + unit normal, model frame [-1, 1].
+            latents: (B, L, shape.dim) shape latents.
+            chunk: points per chunk (None = all at once).
+
+        Returns:
+            (B, N, dim) point features F_P.
+        """
+        outs = []
+        for sl in _chunks(points.shape[1], chunk):
+            p = points[:, sl]
+            h = self.point_embed(p[..., :3]) + self.normal_embed(p[..., 3:])  # (B, n, D)
+            for layer in self.point_layers:
+                h = layer(h, latents)
+            outs.append(h)
+        return torch.cat(outs, dim=1)
+
+    def joint_stream(
+        self, joints: torch.Tensor, hops: torch.Tensor, mask: torch.Tensor, latents: torch.Tensor
+    ) -> torch.Tensor:
+        """Encode joints.
+
+        Args:
+            joints: (B, J, 9) from `joint_inputs` (zero rows for padding).
+            hops: (B, J, J) long hop distances (any value for padding).
+            mask: (B, J) bool, True = real joint.
+            latents: (B, L, shape.dim) shape latents.
+
+        Returns:
+            (B, J, dim) joint features F_J.
+        """
+        h = self.joint_embed(joints)
+        for layer in self.joint_layers:
+            h = layer(h, hops, mask, latents)
+        return h
+
+    # --- exchange and matching --------------------------------------------------------------------
+    def match(
+        self,
+        f_p: torch.Tensor,
+        f_j: torch.Tensor,
+        mask: torch.Tensor,
+        *,
+        f_ctx: torch.Tensor | None = None,
+        inject: Injection | None = None,
+        chunk: int | None = None,
+        log: bool = False,
+    ) -> torch.Tensor:
+        """Injection → JPCA → injection → cosine head, chunked over points.
+
+        Args:
+            f_p: (B, N, D) query point features from `point_stream`.
+            f_j: (B, J, D) joint features from `joint_stream`.
+            mask: (B, J) bool joint mask.
+            f_ctx: (B, Nc, D) point features the joints attend to (None = the query points).
+            inject: adapter callables at the injection points (None = plain backbone).
+            chunk: points per chunk for both the context pass and the query pass (None = one chunk).
+            log: return log-weights (for the KL loss) instead of weights.
+
+        Returns:
+            (B, N, J) weights (rows sum to 1 over real joints; 0 at padding), or their logs.
+        """
+        inj = inject or Injection()
+        f_ctx = f_p if f_ctx is None else f_ctx
+        f_j = _apply(inj.pre_joint, f_j)
+        joint_states: list[torch.Tensor] = []
+
+        def ctx_chunks(upto: int) -> Iterator[torch.Tensor]:
+            # points at JPCA stage `upto`: pre-injection then the earlier point→joint steps
+            for sl in _chunks(f_ctx.shape[1], chunk):
+                h = _apply(inj.pre_point, f_ctx[:, sl])
+                for k in range(upto):
+                    h = self.jpca[k].points_from_joints(h, joint_states[k], mask)
+                yield h
+
+        for k, layer in enumerate(self.jpca):
+            f_j = layer.joints_from_points(f_j, ctx_chunks(k))
+            joint_states.append(f_j)
+        f_j = F.normalize(_apply(inj.post_joint, f_j), dim=-1)  # (B, J, D)
+
+        outs = []
+        neg = torch.finfo(f_p.dtype).min
+        for sl in _chunks(f_p.shape[1], chunk):
+            h = _apply(inj.pre_point, f_p[:, sl])
+            for k, layer in enumerate(self.jpca):
+                h = layer.points_from_joints(h, joint_states[k], mask)
+            h = _apply(inj.post_point, h)
+            cos = F.normalize(h, dim=-1) @ f_j.transpose(1, 2)  # (B, n, J)
+            gamma = self.gamma if inj.gamma is None else self.gamma * inj.gamma(h)[..., None]
+            logits = (gamma * cos).masked_fill(~mask[:, None, :], neg)
+            outs.append(logits.log_softmax(-1) if log else logits.softmax(-1))
+        out = torch.cat(outs, dim=1)
+        if log:
+            return out.masked_fill(~mask[:, None, :], -torch.inf)
+        return out
+
+    def forward(
+        self,
+        points: torch.Tensor,
+        joints: torch.Tensor,
+        hops: torch.Tensor,
+        mask: torch.Tensor,
+        latents: torch.Tensor,
+        *,
+        context: torch.Tensor | None = None,
+        inject: Injection | None = None,
+        chunk: int | None = None,
+        log: bool = False,
+    ) -> torch.Tensor:
+        """Skinning weights for query points.
+
+        Args:
+            points: (B, N, 6) query points (xyz + normal).
+            joints: (B, J, 9) joint inputs; hops (B, J, J); mask (B, J) bool.
+            latents: (B, L, shape.dim) shape latents.
+            context: (B, Nc, 6) points the joints attend to (None = the query points).
+            inject: adapter callables (None = plain backbone).
+            chunk: points per chunk (None = one chunk).
+            log: return log-weights.
+
+        Returns:
+            (B, N, J) weights or log-weights.
+        """
+        f_p = self.point_stream(points, latents, chunk=chunk)
+        f_ctx = None if context is None else self.point_stream(context, latents, chunk=chunk)
+        f_j = self.joint_stream(joints, hops, mask, latents)
+        return self.match(f_p, f_j, mask, f_ctx=f_ctx, inject=inject, chunk=chunk, log=log)
+
+
+def kl_loss(
+    log_w: torch.Tensor, q: torch.Tensor, mask: torch.Tensor, point_mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """KL(q ‖ w) per point, averaged over points (the paper sums; the mean keeps the scale N-free).
+
+    Args:
+        log_w: (B, N, J) predicted log-weights (-inf allowed at padded joints).
+        q: (B, N, J) target weights, rows summing to 1 over real joints, 0 at padding.
+        mask: (B, J) bool joint mask.
+        point_mask: optional (B, N) bool, True = real point.
+
+    Returns:
+        Scalar loss.
+    """
+    valid = (q > 0) & mask[:, None, :]
+    # entries with q = 0 contribute nothing; masking first keeps -inf and log(0) out of the graph
+    log_q = torch.where(valid, q, torch.ones_like(q)).log()
+    lw = torch.where(valid, log_w, torch.zeros_like(log_w))
+    per_point = torch.where(valid, q * (log_q - lw), torch.zeros_like(q)).sum(-1)  # (B, N)
+    if point_mask is None:
+        return per_point.mean()
+    pm = point_mask.to(per_point.dtype)
+    return (per_point * pm).sum() / pm.sum().clamp_min(1.0)

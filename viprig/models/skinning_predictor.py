@@ -1,0 +1,248 @@
+"""Rigidity-conditioned skinning predictor (paper §3.2, Symmetric Feature Injection).
+
+``Z_skin = R_skin(E_vis(I_skin))`` is injected into the frozen `SkinningBackbone` by four
+independently parameterized gated adapters: ``G_P^pre``, ``G_J^pre`` before JPCA and ``G_P^post``,
+``G_J^post`` after it. Variants (paper ablations): ``full`` (all four), ``no_point`` (joint adapters
+only), ``no_joint`` (point adapters only) and ``explicit`` (the prompt only rescales γ per point,
+through a small head whose multiplier is exactly 1 at init). With ``prompt_tokens=None`` the output
+is exactly the backbone's; fresh adapters (zero gates) give the same output as well.
+
+`E_vis` is not part of this module: it takes the visual tokens ``E_vis(I_skin)`` (B, M, vis_dim).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from .adapters import GatedAdapter, PerceiverResampler
+from .layers import Attention
+from .skinning_backbone import Injection, SkinningBackbone, SkinningBackboneConfig, joint_hops, joint_inputs
+
+VARIANTS = ("full", "no_point", "no_joint", "explicit")
+# adapters each variant builds (the paper's "w/o point" drops the point-side adapters, and so on)
+_VARIANT_ADAPTERS = {
+    "full": ("pre_point", "pre_joint", "post_point", "post_joint"),
+    "no_point": ("pre_joint", "post_joint"),
+    "no_joint": ("pre_point", "post_point"),
+    "explicit": (),
+}
+LOG_GAMMA_LIMIT = 3.0  # the explicit head can scale γ by e^±3 at most
+
+
+@dataclass
+class SkinningPredictorConfig:
+    """Backbone sizes plus the prompt path.
+
+    Attributes:
+        backbone: `SkinningBackboneConfig` (includes the shape encoder).
+        variant: one of ``full``, ``no_point``, ``no_joint``, ``explicit``.
+        vis_dim: width of the `E_vis` tokens.
+        prompt_dim: width of the resampled prompt tokens ``Z_skin``.
+        num_queries: K, number of resampled tokens.
+        resampler_depth: Perceiver Resampler layers.
+        heads: heads of the resampler and adapters.
+        adapter_ff_mult: FFN expansion inside each adapter.
+        gamma_hidden: hidden width of the explicit variant's γ head.
+    """
+
+    backbone: SkinningBackboneConfig = field(default_factory=SkinningBackboneConfig)
+    variant: str = "full"
+    vis_dim: int = 128
+    prompt_dim: int = 128
+    num_queries: int = 32
+    resampler_depth: int = 2
+    heads: int = 4
+    adapter_ff_mult: int = 2
+    gamma_hidden: int = 64
+
+
+class GammaHead(nn.Module):
+    """Explicit variant: per-point multiplier of γ from point features and the prompt tokens.
+
+    ``mult = exp(clamp(MLP([h, CrossAttn(h, Z)]), ±3))`` with the last layer zero-initialized, so
+    the multiplier is exactly 1 at init.
+    """
+
+    def __init__(self, *, dim: int, prompt_dim: int, hidden: int, heads: int) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(dim)
+        self.attn = Attention(dim=dim, heads=heads, context_dim=prompt_dim)
+        self.mlp = nn.Sequential(nn.Linear(2 * dim, hidden), nn.GELU(), nn.Linear(hidden, 1))
+        nn.init.zeros_(self.mlp[-1].weight)
+        nn.init.zeros_(self.mlp[-1].bias)
+
+    def forward(self, h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:  # (B, n, D), (B, K, P) -> (B, n)
+        hn = self.norm(h)
+        x = torch.cat([hn, self.attn(hn, z)], dim=-1)
+        return self.mlp(x).squeeze(-1).clamp(-LOG_GAMMA_LIMIT, LOG_GAMMA_LIMIT).exp()
+
+
+class SkinningPredictor(nn.Module):
+    """`SkinningBackbone` + ``R_skin`` + the variant's adapters.
+
+    Args:
+        config: `SkinningPredictorConfig`.
+    """
+
+    kind = "skinning-predictor"
+    config_class = SkinningPredictorConfig
+
+    def __init__(self, config: SkinningPredictorConfig) -> None:
+        super().__init__()
+        cfg = config
+        if cfg.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}; got {cfg.variant!r}")
+        self.config = cfg
+        d = cfg.backbone.dim
+        self.backbone = SkinningBackbone(cfg.backbone)
+        self.resampler = PerceiverResampler(
+            dim=cfg.prompt_dim, media_dim=cfg.vis_dim, num_queries=cfg.num_queries, depth=cfg.resampler_depth,
+            heads=cfg.heads,
+        )  # fmt: skip
+        self.adapters = nn.ModuleDict(
+            {
+                name: GatedAdapter(dim=d, context_dim=cfg.prompt_dim, heads=cfg.heads, ff_mult=cfg.adapter_ff_mult)
+                for name in _VARIANT_ADAPTERS[cfg.variant]
+            }
+        )
+        self.gamma_head = (
+            GammaHead(dim=d, prompt_dim=cfg.prompt_dim, hidden=cfg.gamma_hidden, heads=cfg.heads)
+            if cfg.variant == "explicit"
+            else None
+        )
+
+    def freeze_backbone(self) -> None:
+        """Freeze the backbone (shape encoder and γ included): only ``R_skin`` and the adapters train."""
+        self.backbone.requires_grad_(False)
+        self.backbone.eval()
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def injection(self, prompt_tokens: torch.Tensor | None) -> Injection | None:
+        """Bind the resampled prompt to the adapters.
+
+        Args:
+            prompt_tokens: (B, M, vis_dim) `E_vis` tokens of the rigidity prompt, or None.
+
+        Returns:
+            An `Injection` for `SkinningBackbone.match`, or None (plain backbone) for no prompt.
+        """
+        if prompt_tokens is None:
+            return None
+        z = self.resampler(prompt_tokens)  # (B, K, prompt_dim)
+        fns = {name: (lambda h, a=a: a(h, z)) for name, a in self.adapters.items()}
+        gamma = None if self.gamma_head is None else (lambda h: self.gamma_head(h, z))
+        return Injection(gamma=gamma, **fns)
+
+    def match(
+        self,
+        f_p: torch.Tensor,
+        f_j: torch.Tensor,
+        mask: torch.Tensor,
+        prompt_tokens: torch.Tensor | None = None,
+        *,
+        f_ctx: torch.Tensor | None = None,
+        chunk: int | None = None,
+        log: bool = False,
+    ) -> torch.Tensor:
+        """From cached stream features (the adapter-training path); see `SkinningBackbone.match`."""
+        return self.backbone.match(
+            f_p, f_j, mask, f_ctx=f_ctx, inject=self.injection(prompt_tokens), chunk=chunk, log=log
+        )
+
+    def forward(
+        self,
+        points: torch.Tensor,
+        joints: torch.Tensor,
+        hops: torch.Tensor,
+        mask: torch.Tensor,
+        latents: torch.Tensor,
+        prompt_tokens: torch.Tensor | None = None,
+        *,
+        context: torch.Tensor | None = None,
+        chunk: int | None = None,
+        log: bool = False,
+    ) -> torch.Tensor:
+        """Skinning weights, conditioned on the rigidity prompt when given.
+
+        Args:
+            points: (B, N, 6) query points; joints (B, J, 9); hops (B, J, J); mask (B, J) bool.
+            latents: (B, L, Ds) shape latents (from `backbone.encode_shape`).
+            prompt_tokens: (B, M, vis_dim) `E_vis` tokens, or None for the plain backbone.
+            context: (B, Nc, 6) points the joints attend to (None = the query points).
+            chunk: points per chunk; log: return log-weights.
+
+        Returns:
+            (B, N, J) weights (or log-weights).
+        """
+        return self.backbone(
+            points, joints, hops, mask, latents, context=context, inject=self.injection(prompt_tokens), chunk=chunk,
+            log=log,
+        )  # fmt: skip
+
+
+def skeleton_tensors(skeleton, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Batch-of-one joint inputs for a `viprig.Skeleton`: joints (1, J, 9), hops (1, J, J), mask (1, J)."""
+    j = torch.from_numpy(joint_inputs(skeleton))[None].to(device)
+    h = torch.from_numpy(joint_hops(skeleton))[None].to(device)
+    return j, h, torch.ones(1, j.shape[1], dtype=torch.bool, device=device)
+
+
+@torch.no_grad()
+def predict_weights(
+    model: SkinningPredictor | SkinningBackbone,
+    vertices: np.ndarray,
+    normals: np.ndarray,
+    skeleton,
+    shape_latents: torch.Tensor,
+    prompt_tokens: torch.Tensor | None = None,
+    chunk: int = 8192,
+    *,
+    max_context: int = 8192,
+    prune: float = 0.0,
+) -> np.ndarray:
+    """Per-vertex skinning weights of one mesh, in bounded memory.
+
+    Args:
+        model: a `SkinningPredictor` (with or without prompt) or a bare `SkinningBackbone`.
+        vertices: (V, 3) model-frame vertex positions; normals: (V, 3) unit vertex normals.
+        skeleton: `viprig.Skeleton` in the same frame.
+        shape_latents: (L, Ds) or (1, L, Ds) shape latents of the mesh.
+        prompt_tokens: (M, vis_dim) or (1, M, vis_dim) `E_vis` tokens of the rigidity prompt, or None.
+        chunk: vertices per chunk.
+        max_context: joints attend to all vertices when V ≤ max_context, else to a fixed
+            (seeded, evenly drawn) subsample of that many vertices, so joint features do not depend
+            on vertex density or count.
+        prune: zero entries below ``prune · rowmax`` and renormalize (0 = raw softmax).
+
+    Returns:
+        (V, J) float32 weights, rows summing to 1.
+    """
+    if prompt_tokens is not None and not isinstance(model, SkinningPredictor):
+        raise ValueError("prompt_tokens need a SkinningPredictor; a bare SkinningBackbone takes no prompt")
+    param = next(model.parameters())
+    dev, dt = param.device, param.dtype
+    pts = torch.from_numpy(np.concatenate([vertices, normals], 1).astype(np.float32))[None].to(dev, dt)
+    lat = shape_latents if shape_latents.dim() == 3 else shape_latents[None]
+    lat = lat.to(dev, dt)
+    joints, hops, mask = skeleton_tensors(skeleton, dev)
+    ctx = None
+    V = pts.shape[1]
+    if V > max_context:
+        idx = np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))
+        ctx = pts[:, torch.from_numpy(idx).to(dev)]
+    if isinstance(model, SkinningPredictor):
+        pt = None if prompt_tokens is None else (prompt_tokens if prompt_tokens.dim() == 3 else prompt_tokens[None])
+        w = model(pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context=ctx, chunk=chunk)
+    else:
+        w = model(pts, joints.to(dt), hops, mask, lat, context=ctx, chunk=chunk)
+    w = w[0].float().cpu().numpy()
+    if prune > 0:
+        w = np.where(w >= prune * w.max(1, keepdims=True), w, 0.0)
+        w = w / w.sum(1, keepdims=True)
+    return w.astype(np.float32)
