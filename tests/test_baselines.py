@@ -1,0 +1,102 @@
+"""Bone heat and GVB on a hand-checkable two-bone tube, plus timing on a 5k-vertex mesh."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from viprig.baselines import bone_heat_weights, gvb_weights
+from viprig.baselines.bone_heat import joint_segments
+from viprig.skeleton import Skeleton
+
+BASELINES = [bone_heat_weights, gvb_weights]
+
+
+def tube(n_rings: int = 41, n_sides: int = 24, radius: float = 0.15, y0: float = -1.0, y1: float = 1.0):
+    """A closed tube along y: rings of vertices, quads split in two, capped by a fan at each end."""
+    ys = np.linspace(y0, y1, n_rings)
+    th = np.linspace(0, 2 * np.pi, n_sides, endpoint=False)
+    ring = np.stack([radius * np.cos(th), np.zeros_like(th), radius * np.sin(th)], 1)
+    V = np.concatenate([ring + [0, y, 0] for y in ys] + [[[0, y0, 0], [0, y1, 0]]])
+    i, k = np.meshgrid(np.arange(n_rings - 1), np.arange(n_sides), indexing="ij")
+    a = (i * n_sides + k).ravel()
+    b = (i * n_sides + (k + 1) % n_sides).ravel()
+    quads = np.concatenate([np.stack([a, a + n_sides, b], 1), np.stack([b, a + n_sides, b + n_sides], 1)])
+    bot, top, last = len(V) - 2, len(V) - 1, (n_rings - 1) * n_sides
+    kk = np.arange(n_sides)
+    caps = np.concatenate(
+        [
+            np.stack([np.full(n_sides, bot), kk, (kk + 1) % n_sides], 1),
+            np.stack([np.full(n_sides, top), last + (kk + 1) % n_sides, last + kk], 1),
+        ]
+    )
+    return V, np.concatenate([quads, caps])
+
+
+TWO_BONES = Skeleton(np.array([[0, -0.8, 0], [0, 0, 0], [0, 0.8, 0]]), np.array([-1, 0, 1]))
+
+
+@pytest.mark.parametrize("fn", BASELINES, ids=lambda f: f.__name__)
+def test_two_bone_tube_is_smooth_and_in_the_convention(fn):
+    V, F = tube()
+    t = time.perf_counter()
+    W = fn(V, F, TWO_BONES)
+    print(f"{fn.__name__}: {len(V)} vertices, {time.perf_counter() - t:.3f} s")
+    assert W.shape == (len(V), 3) and W.dtype == np.float32 and (W >= 0).all()
+    np.testing.assert_allclose(W.sum(1), 1, atol=1e-5)
+    side = np.abs(V[:, 1]) < 1 - 1e-9  # ring vertices (the caps' centres sit at |y| = 1)
+    ys = np.unique(np.round(V[side, 1], 6))
+    prof = np.array([W[side & np.isclose(V[:, 1], y)].mean(0) for y in ys])  # (rings, 3)
+    span = (ys >= -0.8 - 1e-6) & (ys <= 0.8 + 1e-6)
+    # root joint 0 owns the lower bone, joint 1 the upper one, the leaf its tip
+    assert (np.diff(prof[span, 0]) <= 1e-3).all(), "joint 0 must fade monotonically along the tube"
+    assert (np.diff(prof[ys >= 0, 2]) >= -1e-3).all(), "the leaf must grow monotonically towards the tip"
+    assert prof[0, 0] > 0.95 and prof[np.isclose(ys, -0.8), 0] > 0.95  # near one-hot at the lower end
+    assert prof[-1].argmax() == 2 and prof[-1, 0] < 0.05  # the tip belongs to the leaf
+    diff = prof[:, 0] - prof[:, 1]
+    cross = ys[np.flatnonzero(np.diff(np.sign(diff)) != 0)]
+    assert len(cross) >= 1 and np.abs(cross).min() <= 0.1, f"0/1 crossing at {cross}, expected near y = 0"
+    mid = np.isclose(ys, 0.0)
+    assert abs(diff[mid][0]) < 0.1
+
+
+@pytest.mark.parametrize("fn", BASELINES, ids=lambda f: f.__name__)
+def test_one_joint_and_branching_skeleton(fn):
+    V, F = tube(n_rings=21, n_sides=12)
+    np.testing.assert_array_equal(fn(V, F, Skeleton(np.zeros((1, 3)), np.array([-1]))), 1.0)
+    # a root with two children: the root owns both segments, the leaves their tips
+    sk = Skeleton(np.array([[0, 0, 0], [0, 0.7, 0], [0, -0.7, 0]]), np.array([-1, 0, 0]))
+    W = fn(V, F, sk)
+    np.testing.assert_allclose(W.sum(1), 1, atol=1e-5)
+    near_root = np.abs(V[:, 1]) < 0.2
+    assert (W[near_root].argmax(1) == 0).all()
+    assert (W[V[:, 1] > 0.95].argmax(1) == 1).all() and (W[V[:, 1] < -0.95].argmax(1) == 2).all()
+
+
+def test_joint_segments_follow_the_convention():
+    a, b, owner = joint_segments(TWO_BONES, leaf_tip=0.25)
+    assert owner.tolist() == [0, 1, 2]
+    np.testing.assert_allclose(a[0], [0, -0.8, 0])
+    np.testing.assert_allclose(b[0], [0, 0, 0])  # joint 0 owns 0 → 1
+    np.testing.assert_allclose(b[2], [0, 1.0, 0])  # the leaf's tip: a quarter of its parent bone beyond it
+
+
+@pytest.mark.parametrize("fn", BASELINES, ids=lambda f: f.__name__)
+def test_time_on_a_5k_vertex_mesh(fn):
+    V, F = tube(n_rings=201, n_sides=25, radius=0.1)
+    J = 20
+    sk = Skeleton(np.stack([np.zeros(J), np.linspace(-0.95, 0.95, J), np.zeros(J)], 1), np.arange(J) - 1)
+    t = time.perf_counter()
+    W = fn(V, F, sk)
+    dt = time.perf_counter() - t
+    print(f"{fn.__name__}: {len(V)} vertices x {J} joints in {dt:.2f} s")
+    np.testing.assert_allclose(W.sum(1), 1, atol=1e-5)
+    assert dt < 30
+
+
+@pytest.mark.parametrize("fn", BASELINES, ids=lambda f: f.__name__)
+def test_inside_out_winding_gives_the_same_weights(fn):
+    V, F = tube(n_rings=21, n_sides=12)
+    np.testing.assert_allclose(fn(V, F[:, ::-1], TWO_BONES), fn(V, F, TWO_BONES), atol=1e-4)

@@ -1,0 +1,10 @@
+"""Classic geometry-only skinning baselines run in the same harness as the model (DESIGN §7).
+
+Both return per-joint weights in the project's convention (joint j owns the segments from j to
+its children; a leaf owns its point), rows summing to 1.
+"""
+
+from .bone_heat import bone_heat_weights
+from .gvb import gvb_weights
+
+__all__ = ["bone_heat_weights", "gvb_weights"]

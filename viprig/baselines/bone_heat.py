@@ -1,0 +1,193 @@
+"""Bone-heat skinning (Pinocchio; Baran & Popović 2007), per joint in the glTF convention.
+
+Each joint j owns the segments from j to its children; a leaf owns its own point (or a short tip
+along its parent→leaf direction, ``leaf_tip``). Weights of joint j solve the heat equilibrium
+
+    (−L + diag(Ã H)) w_j = Ã H p_j,
+
+with L the cotangent Laplacian (``robust_laplacian``, which is −cotmatrix on a clean mesh and
+stays well-posed on messy ones), Ã the full one-ring area of each vertex, ``H_ii = k_i / d_i²``
+(d_i the distance to the nearest *visible* joint, k_i the number of joints tied at that distance)
+and ``p_ij = 1/k_i`` for those joints. A joint is visible from a vertex when the segment from the
+vertex to its projection on the joint's nearest segment stays outside the mesh
+(``igl.embree.bone_visible``) and lies within 60° of the vertex normal (Pinocchio's cone test;
+normals are flipped for a mesh wound inside-out).
+
+Fallbacks (ours, documented): without embree the ray test is skipped (normal cone only); a vertex
+that sees no joint gets a weak attachment (``1e-3 · H``) to its nearest joint, so components with
+no visible joint (separate accessories) keep the system non-singular; vertices in no face get
+their nearest joint one-hot. The system is factored once and solved per joint; results are
+clipped to [0, 1], entries ≤ 1e-8 dropped and rows normalized.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import factorized
+
+from ..errors import RigError
+
+NEAREST_TIE = 1.0001  # Pinocchio: joints within this factor of the nearest are candidates
+VISIBLE_TIE = 1.00001
+CONE_COS = 0.5  # 60° normal cone
+BLIND_STRENGTH = 1e-3
+
+
+def joint_segments(skeleton, *, leaf_tip: float = 0.25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The segments each joint owns (glTF convention).
+
+    Args:
+        skeleton: `viprig.Skeleton`.
+        leaf_tip: a leaf's tip length as a fraction of its parent bone (0 = the leaf's point).
+
+    Returns:
+        starts (S, 3), ends (S, 3) float64 and owner (S,) int64 joint index per segment.
+    """
+    joints = skeleton.joints.astype(np.float64)
+    starts, ends, owner = [], [], []
+    kids = skeleton.children()
+    for j in range(skeleton.num_joints):
+        if kids[j]:
+            for c in kids[j]:
+                starts.append(joints[j])
+                ends.append(joints[c])
+                owner.append(j)
+        else:
+            p = skeleton.parents[j]
+            tip = joints[j] + leaf_tip * (joints[j] - joints[p]) if p >= 0 else joints[j]
+            starts.append(joints[j])
+            ends.append(tip)
+            owner.append(j)
+    return np.array(starts), np.array(ends), np.array(owner, dtype=np.int64)
+
+
+def segment_projection(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points on segments and distances.
+
+    Args:
+        points: (V, 3); a, b: (S, 3) segment ends.
+
+    Returns:
+        distances (V, S) and closest-point parameters t (V, S) in [0, 1].
+    """
+    ab = b - a  # (S, 3)
+    ab2 = np.maximum((ab * ab).sum(1), 1e-20)
+    t = np.clip(((points[:, None, :] - a[None]) * ab[None]).sum(-1) / ab2, 0.0, 1.0)  # (V, S)
+    closest = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(points[:, None, :] - closest, axis=-1), t
+
+
+def joint_distances(points: np.ndarray, skeleton, *, leaf_tip: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from each point to each joint's owned segments.
+
+    Returns:
+        dist (V, J) and nearest segment index (V, J) into `joint_segments`.
+    """
+    a, b, owner = joint_segments(skeleton, leaf_tip=leaf_tip)
+    d_seg, _ = segment_projection(points, a, b)
+    J = skeleton.num_joints
+    dist = np.full((len(points), J), np.inf)
+    seg = np.zeros((len(points), J), dtype=np.int64)
+    for s, j in enumerate(owner):
+        better = d_seg[:, s] < dist[:, j]
+        dist[better, j] = d_seg[better, s]
+        seg[better, j] = s
+    return dist, seg
+
+
+def _vertex_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Outward area-weighted vertex normals (V, 3) and full one-ring areas (V,).
+
+    A mesh wound inside-out (negative signed volume) gets its normals flipped, so the cone test
+    still looks outwards.
+    """
+    cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # (F, 3), |cross| = 2·area
+    n = np.zeros_like(V)
+    for k in range(3):
+        np.add.at(n, F[:, k], cross)
+    if (V[F[:, 0]] * cross).sum() < 0:  # 6 × signed volume
+        n = -n
+    area = np.bincount(F.ravel(), weights=np.repeat(0.5 * np.linalg.norm(cross, axis=1), 3), minlength=len(V))
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20), area
+
+
+def _visibility(V: np.ndarray, F: np.ndarray, a: np.ndarray, b: np.ndarray, need: np.ndarray) -> np.ndarray:
+    """(V, S) ray visibility for the (vertex, segment) pairs in `need`; all True without embree."""
+    vis = np.ones(need.shape, dtype=bool)
+    try:
+        from igl.embree import bone_visible
+    except ImportError:  # pragma: no cover - libigl wheels ship embree; keep the cone test alone
+        return vis
+    Fi = np.ascontiguousarray(F, dtype=np.int64)
+    for s in np.flatnonzero(need.any(0)):
+        vis[:, s] = bone_visible(V, Fi, a[s], b[s])
+    return vis
+
+
+def bone_heat_weights(vertices: np.ndarray, faces: np.ndarray, skeleton, *, leaf_tip: float = 0.25) -> np.ndarray:
+    """Pinocchio bone-heat skinning weights, one column per joint.
+
+    Args:
+        vertices: (V, 3) positions; faces: (F, 3) triangle indices.
+        skeleton: `viprig.Skeleton` in the mesh's frame.
+        leaf_tip: a leaf's tip length as a fraction of its parent bone (0 = the leaf's point).
+
+    Returns:
+        (V, J) float32 weights, rows summing to 1.
+
+    Raises:
+        RigError: when the mesh has no faces.
+    """
+    import robust_laplacian
+
+    V = np.ascontiguousarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    J = skeleton.num_joints
+    if len(F) == 0:
+        raise RigError("Bone heat needs a triangle mesh; the mesh has no faces.")
+    if J == 1:
+        return np.ones((len(V), 1), np.float32)
+    a, b, owner = joint_segments(skeleton, leaf_tip=leaf_tip)
+    d_seg, t = segment_projection(V, a, b)  # (V, S)
+    dist, seg = joint_distances(V, skeleton, leaf_tip=leaf_tip)  # (V, J)
+    normal, area = _vertex_normals(V, F)
+
+    # candidates: joints tied with the nearest (Pinocchio), tested on their nearest segment
+    cand = dist <= NEAREST_TIE * dist.min(1, keepdims=True)  # (V, J)
+    need = np.zeros_like(d_seg, dtype=bool)
+    rows, cols = np.nonzero(cand)
+    need[rows, seg[rows, cols]] = True
+    vis_seg = _visibility(V, F, a, b, need)
+    # normal cone on the candidate pairs only (the (V, J, 3) projections would be large)
+    s_c = seg[rows, cols]
+    to_v = V[rows] - (a[s_c] + t[rows, s_c][:, None] * (b - a)[s_c])  # (P, 3)
+    ok = (to_v * normal[rows]).sum(1) >= CONE_COS * np.linalg.norm(to_v, axis=1)
+    visible = np.zeros_like(cand)
+    visible[rows, cols] = ok & vis_seg[rows, s_c]
+
+    d_vis = np.where(visible, dist, np.inf).min(1)
+    blind = ~np.isfinite(d_vis)
+    d_att = np.where(blind, dist.min(1), d_vis)
+    attach = np.where(blind[:, None], cand, visible & (dist <= VISIBLE_TIE * d_att[:, None]))  # (V, J)
+    k = attach.sum(1)
+    H = k / (d_att + 1e-8) ** 2 * np.where(blind, BLIND_STRENGTH, 1.0)
+    p = attach / np.maximum(k, 1)[:, None]  # (V, J)
+
+    used = np.zeros(len(V), dtype=bool)
+    used[F.ravel()] = True
+    remap = np.cumsum(used) - 1
+    L, _ = robust_laplacian.mesh_laplacian(V[used], remap[F])  # PSD, i.e. −cotmatrix
+    aH = area[used] * H[used]
+    solve = factorized(sp.csc_matrix(L + sp.diags(aH)))
+    W = np.zeros((len(V), J))
+    for j in range(J):
+        W[used, j] = solve(aH * p[used, j])
+    W[~used] = np.eye(J)[dist[~used].argmin(1)]
+
+    W = np.clip(W, 0.0, 1.0)
+    W[W <= 1e-8] = 0.0
+    s = W.sum(1, keepdims=True)
+    empty = s[:, 0] <= 0
+    W[empty] = np.eye(J)[dist[empty].argmin(1)]
+    return (W / W.sum(1, keepdims=True)).astype(np.float32)
