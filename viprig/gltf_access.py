@@ -46,7 +46,7 @@ def parse_container(path: Path) -> tuple[pygltflib.GLTF2, bytes | None]:
     """Parse the JSON (and the GLB binary chunk) with clear errors for truncated or corrupt files."""
     data = path.read_bytes()
     if not data:
-        raise RigError(f"The file '{path.name}' is empty.")
+        raise RigError(f"The file '{path.name}' is empty (0 bytes); re-export or re-download it.")
     blob = None
     if data[:4] == b"glTF":
         if len(data) < 20:

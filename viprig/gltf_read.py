@@ -186,7 +186,7 @@ def _collect_joints(
                 raise RigError(f"'{name}': skin {si} has {len(ibm)} inverse bind matrices for {len(js)} joints.")
             ibm = ibm.reshape(-1, 4, 4).transpose(0, 2, 1)  # column-major in the file
         if not np.isfinite(ibm).all() or np.any(np.abs(np.linalg.det(ibm[:, :3, :3])) < 1e-12):
-            raise RigError(f"'{name}': skin {si} has singular or non-finite inverse bind matrices.")
+            raise RigError(f"'{name}': skin {si} has singular or non-finite inverse bind matrices; re-export the file.")
         skin_ibm[si] = ibm
         for j, m in zip(js, ibm):
             if j not in joint_of:

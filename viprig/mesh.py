@@ -76,7 +76,7 @@ def load_mesh(path: str | os.PathLike, *, normalize: bool = True, max_faces: int
     if ext not in MESH_EXTENSIONS:
         raise RigError(f"Unsupported mesh format '{ext}'. Use one of: {' '.join(MESH_EXTENSIONS)}.")
     if path.stat().st_size == 0:
-        raise RigError(f"The file '{path.name}' is empty.")
+        raise RigError(f"The file '{path.name}' is empty (0 bytes); re-export or re-download it.")
     if ext in (".glb", ".gltf"):
         skinned = _skinned_gltf_geometry(path)
         if skinned is not None:  # glTF ignores a skinned mesh's node transform: use the bind pose, as load_rig does
@@ -84,7 +84,11 @@ def load_mesh(path: str | os.PathLike, *, normalize: bool = True, max_faces: int
     try:
         loaded = trimesh.load(str(path), file_type=ext[1:], process=False, maintain_order=True, force="scene")
     except Exception as exc:  # trimesh raises many types for corrupt files
-        raise RigError(f"Could not read '{path.name}' as {ext[1:].upper()}: {exc}. Is the file corrupt?") from None
+        # trimesh reaches for an optional text-encoding detector on bytes that are not UTF-8: say so plainly.
+        detail = (
+            "it holds bytes that are neither valid text nor the binary layout" if isinstance(exc, ImportError) else exc
+        )
+        raise RigError(f"Could not read '{path.name}' as {ext[1:].upper()}: {detail}. Is the file corrupt?") from None
     mesh = _flatten(loaded, path.name)
     return prepare_mesh(mesh, normalize=normalize, max_faces=max_faces, source=str(path))
 
@@ -97,6 +101,10 @@ def prepare_mesh(
     faces = np.asarray(mesh.faces, dtype=np.int64)
     if len(vertices) == 0 or len(faces) == 0:
         raise RigError(f"'{source}' has no triangles; rigging needs a surface mesh, not points or lines.")
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise RigError(
+            f"'{source}' needs (V, 3) vertices and (F, 3) triangles; got {vertices.shape} and {faces.shape}."
+        )
     if len(faces) > max_faces:
         raise RigError(
             f"'{source}' has {len(faces):,} faces, over the limit of {max_faces:,}. "
@@ -140,6 +148,8 @@ def _flatten(loaded: trimesh.Scene | trimesh.Trimesh, name: str) -> trimesh.Trim
         geom = loaded.geometry[geom_name]
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
             continue
+        if np.ndim(geom.vertices) != 2 or np.shape(geom.vertices)[1] != 3:  # e.g. OBJ 'v' lines with 2 numbers
+            raise RigError(f"'{name}' has vertices without 3 coordinates; the file is corrupt.")
         v = trimesh.transform_points(np.asarray(geom.vertices, np.float64), transform)
         parts.append((v, np.asarray(geom.faces, np.int64)))
     if not parts:

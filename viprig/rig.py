@@ -25,7 +25,7 @@ def check_weights(weights: np.ndarray, num_vertices: int, num_joints: int) -> np
         raise RigError(f"Weights must have shape (vertices, joints) = ({num_vertices}, {num_joints}); got {w.shape}.")
     w = w.astype(np.float32)
     if not np.isfinite(w).all():
-        raise RigError("Weights contain NaN or infinite values.")
+        raise RigError("Weights contain NaN or infinite values; replace them (e.g. np.nan_to_num) and renormalize.")
     if (w < -1e-6).any():
         raise RigError("Weights must be non-negative; clip or renormalize them.")
     err = np.abs(w.sum(1) - 1.0)

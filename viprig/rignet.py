@@ -104,7 +104,7 @@ def read_rignet(
     root, hier, skin = None, [], []
     text = rig_txt.read_text(errors="replace")
     if not text.strip():
-        raise RigError(f"The rig file '{rig_txt.name}' is empty.")
+        raise RigError(f"The rig file '{rig_txt.name}' is empty; re-export the rig.")
     for lineno, line in enumerate(text.splitlines(), 1):
         parts = line.split()
         if not parts:
@@ -145,10 +145,15 @@ def read_rignet(
     weights = np.zeros((len(vertices), len(names)))
     for vid, js, ws in skin:
         if not 0 <= vid < len(vertices):
-            raise RigError(f"'{rig_txt.name}': skin line for vertex {vid}, but '{obj.name}' has {len(vertices)}.")
+            raise RigError(
+                f"'{rig_txt.name}': skin line for vertex {vid}, but '{obj.name}' has {len(vertices)}; "
+                "is this the rig of another mesh?"
+            )
         for jn, w in zip(js, ws):
             if jn not in index:
-                raise RigError(f"'{rig_txt.name}': skin line for vertex {vid} names undefined joint '{jn}'.")
+                raise RigError(
+                    f"'{rig_txt.name}': skin line for vertex {vid} names undefined joint '{jn}'; add its 'joints' line."
+                )
             weights[vid, index[jn]] += w
     notes = [] if skin else ["the rig file has no skin lines"]
     return vertices, faces, np.asarray(pos, np.float64), parents, names, weights, notes

@@ -29,8 +29,13 @@ class Skeleton:
     names: list[str] | None = field(default=None)
 
     def __post_init__(self) -> None:
-        joints = np.asarray(self.joints, dtype=np.float32)
-        parents = np.asarray(self.parents)
+        try:  # ragged lists and non-numeric entries cannot become arrays: the person's input, not a bug
+            joints = np.asarray(self.joints, dtype=np.float32)
+            parents = np.asarray(self.parents)
+        except (TypeError, ValueError) as exc:
+            raise RigError(
+                f"Skeleton joints must be a numeric (J, 3) array and parents a (J,) array ({exc})."
+            ) from None
         if joints.ndim != 2 or joints.shape[1] != 3:
             raise RigError(f"Skeleton joints must have shape (J, 3); got {joints.shape}.")
         J = joints.shape[0]
@@ -43,7 +48,7 @@ class Skeleton:
         if parents.shape != (J,):
             raise RigError(f"Skeleton parents must have shape ({J},) to match the joints; got {parents.shape}.")
         if not np.issubdtype(parents.dtype, np.integer):
-            if not np.all(np.equal(np.mod(parents, 1), 0)):
+            if parents.dtype.kind not in "fb" or not np.all(np.equal(np.mod(parents, 1), 0)):
                 raise RigError("Skeleton parents must be integer joint indices (-1 for the root).")
         parents = parents.astype(np.int64)
         if ((parents < -1) | (parents >= J)).any():
@@ -61,7 +66,7 @@ class Skeleton:
         else:
             names = [str(n) for n in names]
             if len(names) != J:
-                raise RigError(f"Skeleton has {J} joints but {len(names)} names.")
+                raise RigError(f"Skeleton has {J} joints but {len(names)} names; give one name per joint, or none.")
         object.__setattr__(self, "joints", joints)
         object.__setattr__(self, "parents", parents)
         object.__setattr__(self, "names", names)

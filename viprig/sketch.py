@@ -17,9 +17,10 @@ from scipy import ndimage
 from scipy.sparse.csgraph import minimum_spanning_tree
 
 from .errors import RigError
+from .prompts.drawing import _as_array  # the drawing readers' validation: any image form, RigError otherwise
 from .prompts.skeletal import BONE_COLOR, JOINT_COLOR
 from .render import render_buffers
-from .skeleton import Skeleton
+from .skeleton import MAX_JOINTS, Skeleton
 from .view import View
 
 COLOR_TOLERANCE = 60  # max L∞ distance (0–255) from a palette colour for a pixel to count as a stroke
@@ -39,7 +40,7 @@ def parse_sketch(image: Image.Image | np.ndarray) -> tuple[np.ndarray, np.ndarra
     Raises:
         RigError: when no joint dot is found.
     """
-    rgb = np.asarray(image.convert("RGB") if isinstance(image, Image.Image) else image)[..., :3].astype(np.int16)
+    rgb = _as_array(image, "skeleton sketch")[..., :3].astype(np.int16)
     joint_ink = np.abs(rgb - np.array(JOINT_COLOR)).max(-1) <= COLOR_TOLERANCE
     bone_ink = np.abs(rgb - np.array(BONE_COLOR)).max(-1) <= COLOR_TOLERANCE
     labels, n = ndimage.label(joint_ink, structure=np.ones((3, 3)))
@@ -49,6 +50,11 @@ def parse_sketch(image: Image.Image | np.ndarray) -> tuple[np.ndarray, np.ndarra
     keep = np.flatnonzero(sizes >= 2) + 1  # single stray pixels are resampling noise, not dots
     if len(keep) == 0:
         keep = np.arange(1, n + 1)
+    if len(keep) > MAX_JOINTS:  # refused before the O(N²) linking below, which would take minutes
+        raise RigError(
+            f"The skeleton sketch has {len(keep)} separate red dots; a skeleton has at most {MAX_JOINTS} joints. "
+            "Draw one dot per joint (red is for joints only)."
+        )
     uv = np.array(ndimage.center_of_mass(joint_ink, labels, keep))[:, ::-1] + 0.5  # (row, col) → (u, v)
     N = len(uv)
     if N == 1:

@@ -35,6 +35,7 @@ SKELETON_CLASSES = [("bone", BONE_COLOR), ("joint", JOINT_COLOR)]  # later class
 CHROMA_TOLERANCE = 0.35  # max distance between normalized colours
 MIN_SATURATION = 0.5  # below this a pixel is shading (grey), not paint
 MAX_UNKNOWN = 0.02
+MAX_DRAWING_SIDE = 2048  # px; reading costs ~0.3 KB per pixel, so 2048² peaks near 0.6 GB (docs/RELIABILITY.md)
 
 
 def read_skeleton_drawing(drawing, background=None, size: int = 224) -> Image.Image:
@@ -157,7 +158,7 @@ def _read(drawing, background, size, classes, what, allow_empty=False, exclusive
             rgb, mask = layer[..., :3], layer[..., 3] >= 128
         elif comp is not None:
             rgb, mask = _as_array(comp, "composite")[..., :3], None
-            if bg_in is not None:
+            if bg_in is not None and rgb.shape[0] == rgb.shape[1]:  # non-square: refused below, with the reason
                 bga = _resize_rgb(_as_array(bg_in, "background")[..., :3], rgb.shape[0])
                 mask = np.abs(rgb.astype(np.int16) - bga).max(-1) > 40
             else:
@@ -210,8 +211,9 @@ def _as_array(x, what: str) -> np.ndarray:
         raise RigError(f"The {what} is not an image (got {type(x).__name__}).") from None
     if a.dtype == object or a.ndim not in (2, 3):
         raise RigError(f"The {what} must be an (H, W), (H, W, 3) or (H, W, 4) image; got shape {a.shape}.")
-    if a.dtype.kind == "f":
-        a = np.clip(a * (255.0 if a.max() <= 1.0 else 1.0), 0, 255).round()
+    if a.dtype.kind == "f":  # NaN paints nothing; an empty array is refused below by its size
+        a = np.nan_to_num(a, nan=0.0, posinf=255.0, neginf=0.0)
+        a = np.clip(a * (255.0 if a.size and a.max() <= 1.0 else 1.0), 0, 255).round()
     a = a.astype(np.uint8)
     if a.ndim == 2:
         a = np.repeat(a[..., None], 3, -1)
@@ -219,6 +221,11 @@ def _as_array(x, what: str) -> np.ndarray:
         a = np.concatenate([np.repeat(a[..., :1], 3, -1), a[..., 1:]], -1)
     if a.shape[-1] not in (3, 4) or min(a.shape[:2]) < 8:
         raise RigError(f"The {what} must be an RGB or RGBA image of at least 8x8; got shape {a.shape}.")
+    if max(a.shape[:2]) > MAX_DRAWING_SIDE:
+        raise RigError(
+            f"The {what} is {a.shape[1]}x{a.shape[0]} px, over the limit of {MAX_DRAWING_SIDE} px a side; "
+            "scale it down to the rendering's size and try again."
+        )
     return a
 
 
@@ -229,7 +236,7 @@ def _opaque(rgb: np.ndarray) -> np.ndarray:
 def _over(top: np.ndarray, below: np.ndarray) -> np.ndarray:
     """Stroke layers stacked: opaque-enough pixels of ``top`` replace ``below`` (strokes are not blended)."""
     if top.shape != below.shape:
-        raise RigError(f"Drawing layers differ in size: {top.shape[:2]} vs {below.shape[:2]}.")
+        raise RigError(f"Drawing layers differ in size: {top.shape[:2]} vs {below.shape[:2]}; use one canvas size.")
     return np.where((top[..., 3] >= 128)[..., None], top, below)
 
 
