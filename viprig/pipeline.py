@@ -1,7 +1,7 @@
 """`Rigger`: the two-stage pipeline behind `viprig.load()` — mesh + prompts in, skeleton + weights out.
 
 This module joins the pieces (shape/visual encoders, the two stage models, views and prompts); the
-models themselves live in `viprig.models` and do no I/O. Loading from disk is in `viprig.hub`.
+models themselves live in `viprig.models` and do no I/O. Disk ↔ model is `viprig.hub`.
 """
 
 from __future__ import annotations
@@ -12,14 +12,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 import trimesh
+from PIL import Image
 
 from .errors import RigError
-from .rig import Rig
+from .rig import Rig, check_weights
 from .skeleton import Skeleton
+from .view import View
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 DEFAULT_CHECKPOINTS = ASSETS / "checkpoints"
+SHAPE_SEED = 0  # surface samples for the shape encoder: fixed, so a mesh always gets the same latents
 
 Progress = Callable[[float, str], None]
 
@@ -33,60 +37,217 @@ class Rigger:
     """Holds the loaded models; every method validates its input and raises `RigError`.
 
     Attributes:
-        skeleton_model: the stage-1 generator (backbone + adapters), or None when not installed.
-        skinning_model: the stage-2 predictor, or None (then skinning falls back to bone heat).
-        info: what was loaded from where, shown in the app header and model cards.
+        skeleton_model: stage 1, a `SkeletonGenerator` (backbone + R_skel + adapters), or None.
+        skinning_model: stage 2, a `SkinningPredictor`, or None (skinning falls back to bone heat).
+        visual_encoder: the frozen `E_vis` shared by both stages' prompts, or None.
+        info: what was loaded from where (shown in the app header).
     """
 
     skeleton_model: object | None = None
     skinning_model: object | None = None
+    visual_encoder: object | None = None
     info: dict = field(default_factory=dict)
 
     @property
     def description(self) -> str:
         """One line naming the weights in use, for the app header and the CLI."""
-        parts = []
-        parts.append(f"skeleton: {self.info.get('skeleton', 'not installed')}")
-        parts.append(f"skinning: {self.info.get('skinning', 'bone-heat baseline (no trained weights)')}")
-        return "; ".join(parts)
+        skel = self.info.get("skeleton", "no weights (sketches are lifted geometrically)")
+        skin = self.info.get("skinning", "bone-heat baseline (no trained weights)")
+        return f"skeleton: {skel} · skinning: {skin}"
 
-    def select_view(self, mesh: trimesh.Trimesh, skeleton: Skeleton | None = None):
+    # ------------------------------------------------------------------ views
+    def select_view(self, mesh: trimesh.Trimesh, skeleton: Skeleton | None = None) -> View:
         """The canonical view that best shows the mesh (and skeleton); see `viprig.view.select_view`."""
         from .view import select_view
 
+        _check_mesh(mesh)
         view, _scores = select_view(mesh, skeleton)
         return view
 
-    def generate_skeleton(self, mesh: trimesh.Trimesh, prompt=None, view=None, seed: int = 0, **decode) -> Skeleton:
-        """Stage 1. ``prompt=None`` runs the frozen backbone alone (auto rig)."""
-        raise RigError("No skeleton weights are installed; see assets/checkpoints/README.md.")
+    # ------------------------------------------------------------------ stage 1
+    def generate_skeleton(
+        self,
+        mesh: trimesh.Trimesh,
+        prompt=None,
+        view: View | None = None,
+        seed: int = 0,
+        *,
+        temperature: float = 0.0,
+        top_k: int = 0,
+        top_p: float = 1.0,
+        max_joints: int | None = None,
+        progress: Progress = _no_progress,
+    ) -> Skeleton:
+        """Stage 1: a skeleton for ``mesh`` that follows the skeletal ``prompt``.
 
+        Args:
+            mesh: a mesh in the model frame (`viprig.load_mesh`).
+            prompt: None for the backbone alone (auto rig), or a skeletal prompt — a PIL image / array
+                (composite over the rendering or an RGBA stroke layer) or the app's editor dict.
+            view: the view the prompt was drawn in (chosen automatically when None).
+            seed: decoding seed (used when ``temperature > 0``) — same inputs and seed, same skeleton.
+            temperature: 0 decodes greedily; > 0 samples with ``top_k`` / ``top_p``.
+            max_joints: stop after this many joints.
+            progress: ``progress(fraction, message)`` callback.
+
+        Returns:
+            A `Skeleton` in the model frame.
+        """
+        _check_mesh(mesh)
+        image = None
+        if prompt is not None:
+            from .prompts.drawing import read_skeleton_drawing
+            from .render import render
+
+            view = view if view is not None else self.select_view(mesh)
+            progress(0.1, "reading the sketch")
+            image = read_skeleton_drawing(prompt, background=render(mesh, view), size=view.size)
+        if self.skeleton_model is None:
+            if image is None:
+                raise RigError("Auto rig needs the skeleton weights, which are not installed; draw a skeleton instead.")
+            from .sketch import sketch_skeleton
+
+            progress(0.5, "lifting the sketch into the mesh")
+            return sketch_skeleton(mesh, image, view)
+        from .models.sampling import surface_features
+
+        model = self.skeleton_model
+        progress(0.2, "encoding the shape")
+        with torch.inference_mode():
+            pts = torch.from_numpy(surface_features(mesh, model.config.backbone.shape.num_points, SHAPE_SEED))[None]
+            latents = model.backbone.encode_shape(pts)
+            tokens = self._prompt_tokens(image)
+            progress(0.4, "generating joints")
+            return model.generate(
+                latents,
+                tokens,
+                greedy=temperature <= 0,
+                temperature=max(float(temperature), 1e-6),
+                top_k=int(top_k),
+                top_p=float(top_p),
+                seed=int(seed),
+                max_joints=max_joints,
+            )
+
+    # ------------------------------------------------------------------ stage 2
     def predict_skinning(
-        self, mesh: trimesh.Trimesh, skeleton: Skeleton, prompt=None, view=None, progress: Progress = _no_progress
+        self,
+        mesh: trimesh.Trimesh,
+        skeleton: Skeleton,
+        prompt=None,
+        view: View | None = None,
+        progress: Progress = _no_progress,
     ) -> np.ndarray:
-        """Stage 2. Returns (V, J) float32 weights whose rows sum to 1."""
-        raise RigError("No skinning weights are installed; see assets/checkpoints/README.md.")
+        """Stage 2: per-vertex weights for ``skeleton`` that follow the rigidity ``prompt``.
+
+        Args:
+            mesh: a mesh in the model frame.
+            skeleton: a `Skeleton` in the same frame.
+            prompt: None for the backbone alone, or a rigidity painting (image, stroke layer or editor dict).
+            view: the view the painting was made in (chosen automatically when None).
+            progress: ``progress(fraction, message)`` callback.
+
+        Returns:
+            (V, J) float32 weights; rows sum to 1.
+        """
+        _check_mesh(mesh)
+        if not isinstance(skeleton, Skeleton):
+            raise RigError(f"predict_skinning needs a viprig.Skeleton; got {type(skeleton).__name__}.")
+        image = None
+        if prompt is not None:
+            from .prompts.drawing import read_rigidity_drawing
+            from .render import render
+
+            view = view if view is not None else self.select_view(mesh, skeleton)
+            progress(0.1, "reading the rigidity painting")
+            image = read_rigidity_drawing(prompt, background=render(mesh, view), size=view.size)
+        vertices = np.asarray(mesh.vertices, np.float32)
+        if self.skinning_model is None:
+            from .baselines import bone_heat_weights
+
+            progress(0.3, "bone heat (no trained skinning weights)")
+            w = bone_heat_weights(vertices, np.asarray(mesh.faces), skeleton)
+            return check_weights(w, len(vertices), skeleton.num_joints)
+        from .models.sampling import surface_features
+        from .models.skinning_predictor import SkinningPredictor, predict_weights
+
+        model = self.skinning_model
+        progress(0.3, "encoding the shape")
+        with torch.inference_mode():
+            pts = torch.from_numpy(surface_features(mesh, model.config.backbone.shape.num_points, SHAPE_SEED))[None]
+            latents = model.backbone.encode_shape(pts)
+            tokens = self._prompt_tokens(image)
+            progress(0.5, "predicting weights")
+            normals = np.asarray(mesh.vertex_normals, np.float32)
+            net = model if (tokens is not None or not isinstance(model, SkinningPredictor)) else model.backbone
+            w = predict_weights(net, vertices, normals, skeleton, latents[0], tokens)
+        return check_weights(w, len(vertices), skeleton.num_joints)
 
     def rig(self, mesh: trimesh.Trimesh, skeleton_prompt=None, rigidity_prompt=None, view=None, seed: int = 0) -> Rig:
-        """Both stages in one call."""
+        """Both stages in one call; returns a `Rig`."""
         view = view if view is not None else self.select_view(mesh)
         skeleton = self.generate_skeleton(mesh, prompt=skeleton_prompt, view=view, seed=seed)
         weights = self.predict_skinning(mesh, skeleton, prompt=rigidity_prompt, view=view)
         return Rig(mesh=mesh, skeleton=skeleton, weights=weights)
 
+    def _prompt_tokens(self, image: Image.Image | None) -> torch.Tensor | None:
+        if image is None:
+            return None
+        if self.visual_encoder is None:
+            raise RigError("Prompts need the visual encoder weights, which are not installed.")
+        arr = np.asarray(image.convert("RGB"), np.float32) / 255.0
+        return self.visual_encoder.encode(torch.from_numpy(arr).permute(2, 0, 1)[None])
+
+
+def _check_mesh(mesh) -> None:
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise RigError("Expected a triangle mesh from viprig.load_mesh(path).")
+
 
 def load(path: str | os.PathLike | None = None, *, device: str = "cpu") -> Rigger:
-    """Load the ViP-Rig pipeline.
+    """Load the ViP-Rig pipeline (CLIP-style single entry point).
+
+    Looks in the folder for ``skeleton-generator/`` (or ``skeleton-backbone/``), ``skinning-predictor/``
+    (or ``skinning-backbone/``) and ``visual-encoder/``, each holding config.json + model.safetensors.
+    Parts that are missing are reported in `Rigger.description` and fall back as documented there.
 
     Args:
-        path: a checkpoints folder holding ``skeleton/`` and ``skinning/`` model folders; defaults to
-            the weights embedded in ``assets/checkpoints``.
+        path: a checkpoints folder; defaults to the weights embedded in ``assets/checkpoints``.
         device: torch device.
 
     Returns:
         A `Rigger`.
     """
+    from .hub import load_pretrained, read_config
+    from .models.skeleton_backbone import SkeletonBackbone
+    from .models.skeleton_generator import SkeletonGenerator
+    from .models.skinning_backbone import SkinningBackbone
+    from .models.skinning_predictor import SkinningPredictor
+    from .models.visual_encoder import VisualEncoder
+
     root = Path(path) if path is not None else DEFAULT_CHECKPOINTS
     if path is not None and not root.is_dir():
         raise RigError(f"No checkpoint folder at '{root}'.")
-    return Rigger(info={"root": str(root)})
+    info: dict = {"root": str(root)}
+
+    def find(*names: str) -> Path | None:
+        return next((root / n for n in names if (root / n / "model.safetensors").is_file()), None)
+
+    def label(d: Path) -> str:
+        card = read_config(d).get("card", {}) or {}
+        return str(card.get("summary", d.name))
+
+    skeleton = skinning = visual = None
+    if d := find("skeleton-generator"):
+        skeleton, info["skeleton"] = load_pretrained(SkeletonGenerator, d, map_location=device), label(d)
+    elif d := find("skeleton-backbone"):
+        bb = load_pretrained(SkeletonBackbone, d, map_location=device)
+        skeleton, info["skeleton"] = SkeletonGenerator.from_backbone(bb).eval(), label(d) + " (no adapters)"
+    if d := find("skinning-predictor"):
+        skinning, info["skinning"] = load_pretrained(SkinningPredictor, d, map_location=device), label(d)
+    elif d := find("skinning-backbone"):
+        skinning, info["skinning"] = load_pretrained(SkinningBackbone, d, map_location=device), label(d)
+    if d := find("visual-encoder"):
+        visual = load_pretrained(VisualEncoder, d, map_location=device)
+        info["visual"] = label(d)
+    return Rigger(skeleton_model=skeleton, skinning_model=skinning, visual_encoder=visual, info=info)
