@@ -1,0 +1,50 @@
+"""The benchmark harness on a tiny scale: real cases, a real method, failures counted, report written."""
+
+import json
+
+import numpy as np
+
+from viprig import RigError
+from viprig.bench import skeleton as bench_skeleton
+from viprig.bench import skinning as bench_skinning
+from viprig.bench.cases import synth_cases
+from viprig.bench.report import record, render_markdown
+from viprig.sketch import sketch_skeleton
+
+
+def test_skeleton_harness_counts_failures_and_follows_prompts():
+    cases = [c.prepare() for c in synth_cases("test", 2)]
+
+    def failing(case):
+        raise RigError("no skeleton")
+
+    res = bench_skeleton.evaluate(
+        {"sketch lift": lambda c: sketch_skeleton(c.mesh, c.skeleton_prompt, c.view), "broken": failing}, cases, "t"
+    )
+    assert res["broken"] == {"n": 0, "failures": 2, "follow": 0.0, "seconds": res["broken"]["seconds"]}
+    lift = res["sketch lift"]
+    assert lift["n"] == 2 and lift["failures"] == 0
+    assert 0 <= lift["j2j"] < 10  # lifting the clean GT sketch lands near the GT skeleton
+    table = bench_skeleton.table(res)
+    assert table["rows"][0][0] == "sketch lift" and len(table["rows"][0]) == len(table["columns"])
+
+
+def test_skinning_harness_scores_ground_truth_perfectly():
+    cases = [c.prepare() for c in synth_cases("test", 1)]
+    res = bench_skinning.evaluate({"oracle": lambda c: c.weights}, cases, "t")["oracle"]
+    assert res["precision"] == 1.0 and res["recall"] == 1.0 and res["l1"] == 0.0
+    region, prompt = bench_skinning.repaint_rigid(cases[0], cases[0].weights)
+    assert region.any() and prompt.size == (cases[0].view.size,) * 2
+    # the repainted prompt is red inside the region's pixels: more red than the original prompt
+    red = lambda im: (np.abs(np.asarray(im, int) - [255, 0, 0]).max(-1) < 80).sum()  # noqa: E731
+    assert red(prompt) > red(cases[0].rigidity_prompt)
+
+
+def test_report_round_trip(tmp_path):
+    tables = {"t": {"columns": ["a", "b"], "rows": [["x", 1.23456], ["y", None]]}}
+    record("speed", tables, notes=["a note"], docs=tmp_path)
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["speed"]["tables"] == tables and data["speed"]["command"].startswith("python -m viprig.bench")
+    md = (tmp_path / "RESULTS.md").read_text()
+    assert "| x | 1.235 |" in md and "| y | — |" in md and "- a note" in md
+    assert md == render_markdown(data)

@@ -1,0 +1,145 @@
+"""`python -m viprig.bench [all|skeleton|skinning|speed|data|prompts]`: write docs/RESULTS.md and docs/results.json.
+
+Checkpoints come from ``--weights`` (the shipped ones by default); the ablation variants, trained with
+the same budget, from ``--ablations DIR`` holding ``skeleton-{prefix,ca4,ca2,full}/`` and
+``skinning-{explicit,no_point,no_joint,full}/`` model folders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+from .report import record  # noqa: E402
+
+FUSIONS = ("prefix", "ca4", "ca2", "full")
+INJECTIONS = ("explicit", "no_point", "no_joint", "full")
+
+
+def _load_variants(root: Path, stage: str, names: tuple[str, ...]):
+    from ..hub import load_pretrained
+    from ..models.skeleton_generator import SkeletonGenerator
+    from ..models.skinning_predictor import SkinningPredictor
+
+    cls = SkeletonGenerator if stage == "skeleton" else SkinningPredictor
+    found = {}
+    for n in names:
+        d = root / f"{stage}-{n}"
+        if (d / "model.safetensors").is_file():
+            found[n] = load_pretrained(cls, d)
+    return found
+
+
+def _splits(args) -> dict:
+    from .cases import real_cases, synth_cases
+
+    out = {
+        "SynthRig test": synth_cases("test", args.n_test),
+        "zero-shot families": synth_cases("zeroshot", args.n_zeroshot),
+        "real artist rigs": real_cases(),
+    }
+    for cases in out.values():
+        for c in cases:
+            c.prepare()
+    return out
+
+
+def run_skeleton(args, splits) -> None:
+    from .. import load
+    from ..pipeline import Rigger
+    from ..sketch import sketch_skeleton
+    from . import skeleton as sk
+
+    base = load(args.weights)
+    if base.skeleton_model is None:
+        raise SystemExit("no skeleton weights to benchmark")
+    backbone_only = Rigger(skeleton_model=base.skeleton_model, visual_encoder=base.visual_encoder)
+    methods = {
+        "backbone alone (UniRig-style, no prompt)": lambda c: backbone_only.generate_skeleton(c.mesh, view=c.view),
+        "sketch lift (geometry only, no learning)": lambda c: sketch_skeleton(c.mesh, c.skeleton_prompt, c.view),
+    }
+    for name, model in _load_variants(Path(args.ablations), "skeleton", FUSIONS).items():
+        r = Rigger(skeleton_model=model, visual_encoder=base.visual_encoder)
+        methods[f"ViP-Rig {name}"] = lambda c, r=r: r.generate_skeleton(c.mesh, c.skeleton_prompt, c.view)
+    if not any(m.startswith("ViP-Rig") for m in methods):
+        methods["ViP-Rig (shipped)"] = lambda c: base.generate_skeleton(c.mesh, c.skeleton_prompt, c.view)
+    tables = {name: sk.table(sk.evaluate(methods, cases, name)) for name, cases in splits.items()}
+    record("skeleton", tables, notes=args.note)
+
+
+def run_skinning(args, splits) -> None:
+    from .. import load
+    from ..baselines import bone_heat_weights, gvb_weights
+    from ..pipeline import Rigger
+    from . import skinning as skn
+
+    base = load(args.weights)
+    if base.skinning_model is None:
+        raise SystemExit("no skinning weights to benchmark")
+    backbone = getattr(base.skinning_model, "backbone", base.skinning_model)
+    backbone_only = Rigger(skinning_model=backbone)
+    methods = {
+        "bone heat (Pinocchio)": lambda c: bone_heat_weights(c.mesh.vertices, c.mesh.faces, c.skeleton),
+        "geodesic voxel binding": lambda c: gvb_weights(c.mesh.vertices, c.mesh.faces, c.skeleton),
+        "backbone alone (Puppeteer-style, no prompt)": lambda c: backbone_only.predict_skinning(c.mesh, c.skeleton),
+    }
+    riggers = {}
+    for name, model in _load_variants(Path(args.ablations), "skinning", INJECTIONS).items():
+        riggers[name] = r = Rigger(skinning_model=model, visual_encoder=base.visual_encoder)
+        methods[f"ViP-Rig {name}"] = lambda c, r=r: r.predict_skinning(c.mesh, c.skeleton, c.rigidity_prompt, c.view)
+    if not riggers:
+        riggers["shipped"] = base
+        methods["ViP-Rig (shipped)"] = lambda c: base.predict_skinning(c.mesh, c.skeleton, c.rigidity_prompt, c.view)
+    tables = {name: skn.table(skn.evaluate(methods, cases, name)) for name, cases in splits.items()}
+    rows = []
+    for name, r in riggers.items():
+        loc = skn.edit_locality(
+            lambda c, p, r=r: r.predict_skinning(c.mesh, c.skeleton, p, c.view),
+            splits["SynthRig test"][: args.n_edit],
+        )
+        rows.append(
+            [name, loc["entropy_before"], loc["entropy_after"], loc["entropy_drop"], loc["l1_inside"],
+             loc["l1_outside"], loc["outside_inside_ratio"], loc["share_meeting_targets"], loc["n"]]
+        )  # fmt: skip
+    tables["edit locality (SynthRig test, one region repainted rigid)"] = {
+        "columns": ["variant", "H inside before", "H inside after", "H drop", "L1 inside", "L1 outside",
+                    "outside / inside", "share meeting both targets", "n"],
+        "rows": rows,
+    }  # fmt: skip
+    record("skinning", tables, notes=args.note)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m viprig.bench", description=__doc__)
+    p.add_argument("section", nargs="?", default="all", choices=["all", "skeleton", "skinning", "speed", "paper"])
+    p.add_argument("--weights", default=None, help="checkpoint folder (default: assets/checkpoints)")
+    p.add_argument("--ablations", default="runs/ablations", help="folder of same-budget ablation variants")
+    p.add_argument("--n-test", type=int, default=200)
+    p.add_argument("--n-zeroshot", type=int, default=100)
+    p.add_argument("--n-edit", type=int, default=40)
+    p.add_argument("--note", action="append", default=[], help="a line to print under the section")
+    args = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(max(1, int(os.environ.get("VIPRIG_THREADS", "1"))))
+    if args.section in ("all", "skeleton", "skinning"):
+        splits = _splits(args)
+        if args.section in ("all", "skeleton"):
+            run_skeleton(args, splits)
+        if args.section in ("all", "skinning"):
+            run_skinning(args, splits)
+    if args.section in ("all", "paper"):
+        from .paper import run_paper
+
+        run_paper(args)
+    if args.section in ("all", "speed"):
+        from .speed import run_speed
+
+        run_speed(args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""Paper Tables 1 and 3: skeleton generation with CD-J2J/J2B/B2B, failures and prompt-following."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from tqdm import tqdm
+
+from .. import metrics
+from ..errors import RigError
+from ..skeleton import Skeleton
+from .cases import Case
+
+Method = Callable[[Case], Skeleton]
+
+
+def evaluate(methods: dict[str, Method], cases: list[Case], desc: str) -> dict[str, dict]:
+    """Run every method on every case. Failures (RigError) are counted, never dropped silently.
+
+    Returns:
+        ``{method: {"j2j","j2b","b2b","n","failures","follow","seconds"}}`` (CDs in percent).
+    """
+    out = {}
+    for name, fn in methods.items():
+        results, follow, t0 = [], [], time.perf_counter()
+        for case in tqdm(cases, desc=f"{desc}: {name}", leave=False):
+            try:
+                pred = fn(case)
+            except RigError:
+                results.append(None)
+                follow.append(False)
+                continue
+            results.append(metrics.skeleton_cd(pred, case.skeleton))
+            if len(case.variants) > 1:
+                follow.append(metrics.prompt_following(pred, case.variants, case.target))
+        agg = metrics.aggregate(results)
+        agg["follow"] = 100.0 * sum(follow) / len(follow) if follow else None
+        agg["seconds"] = (time.perf_counter() - t0) / max(len(cases), 1)
+        out[name] = agg
+    return out
+
+
+def table(results: dict[str, dict]) -> dict:
+    """Rows in the paper's layout plus our failure and prompt-following columns."""
+    rows = [
+        [m, r.get("j2j"), r.get("j2b"), r.get("b2b"), r["failures"], r["n"], r.get("follow"), r["seconds"]]
+        for m, r in results.items()
+    ]
+    cols = ["method", "CD-J2J %", "CD-J2B %", "CD-B2B %", "failures", "n", "prompt-following %", "s / mesh"]
+    return {"columns": cols, "rows": rows}
