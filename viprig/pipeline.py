@@ -109,13 +109,10 @@ class Rigger:
 
             progress(0.5, "lifting the sketch into the mesh")
             return sketch_skeleton(mesh, image, view)
-        from .models.sampling import surface_features
-
         model = self.skeleton_model
         progress(0.2, "encoding the shape")
         with torch.inference_mode():
-            pts = torch.from_numpy(surface_features(mesh, model.config.backbone.shape.num_points, SHAPE_SEED))[None]
-            latents = model.backbone.encode_shape(pts)
+            latents = _shape_latents(model.backbone, mesh)
             tokens = self._prompt_tokens(image)
             progress(0.4, "generating joints")
             return model.generate(
@@ -168,14 +165,12 @@ class Rigger:
             progress(0.3, "bone heat (no trained skinning weights)")
             w = bone_heat_weights(vertices, np.asarray(mesh.faces), skeleton)
             return check_weights(w, len(vertices), skeleton.num_joints)
-        from .models.sampling import surface_features
         from .models.skinning_predictor import SkinningPredictor, predict_weights
 
         model = self.skinning_model
         progress(0.3, "encoding the shape")
         with torch.inference_mode():
-            pts = torch.from_numpy(surface_features(mesh, model.config.backbone.shape.num_points, SHAPE_SEED))[None]
-            latents = model.backbone.encode_shape(pts)
+            latents = _shape_latents(getattr(model, "backbone", model), mesh)
             tokens = self._prompt_tokens(image)
             progress(0.5, "predicting weights")
             normals = np.asarray(mesh.vertex_normals, np.float32)
@@ -197,6 +192,14 @@ class Rigger:
             raise RigError("Prompts need the visual encoder weights, which are not installed.")
         arr = np.asarray(image.convert("RGB"), np.float32) / 255.0
         return self.visual_encoder.encode(torch.from_numpy(arr).permute(2, 0, 1)[None])
+
+
+def _shape_latents(backbone, mesh: trimesh.Trimesh) -> torch.Tensor:
+    """(1, L, D) shape latents of a mesh from a backbone's own shape encoder (fixed surface samples)."""
+    from .models.sampling import surface_features
+
+    pts = surface_features(mesh, backbone.config.shape.num_points, SHAPE_SEED)
+    return backbone.encode_shape(torch.from_numpy(pts)[None])
 
 
 def _check_mesh(mesh) -> None:
