@@ -197,7 +197,7 @@ def skinning_prl(
     w, q = w[keep], q[keep]
     pa, ga = w > threshold, q > threshold
     hit = float(np.count_nonzero(pa & ga))
-    n_pred, n_gt = np.count_nonzero(pa), np.count_nonzero(ga)
+    n_pred, n_gt = int(np.count_nonzero(pa)), int(np.count_nonzero(ga))
     return {
         "precision": hit / n_pred if n_pred else 0.0,
         "recall": hit / n_gt if n_gt else 0.0,

@@ -179,7 +179,9 @@ def bone_heat_weights(vertices: np.ndarray, faces: np.ndarray, skeleton, *, leaf
     remap = np.cumsum(used) - 1
     L, _ = robust_laplacian.mesh_laplacian(V[used], remap[F])  # PSD, i.e. −cotmatrix
     aH = area[used] * H[used]
-    solve = factorized(sp.csc_matrix(L + sp.diags(aH)))
+    # A component whose vertices all have zero area (degenerate faces) makes the system singular; a
+    # vanishing diagonal term keeps it solvable, and those vertices fall back to their nearest joint below.
+    solve = factorized(sp.csc_matrix(L + sp.diags(aH + 1e-9 * max(float(aH.mean()), 1e-12))))
     W = np.zeros((len(V), J))
     for j in range(J):
         W[used, j] = solve(aH * p[used, j])
