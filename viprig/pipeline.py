@@ -23,6 +23,8 @@ from .view import View
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 DEFAULT_CHECKPOINTS = ASSETS / "checkpoints"
+DEFAULT_MAX_JOINTS = 128  # above every rig we know of (SynthRig ≤ 92, the artist rigs ≤ 51); decoding stops there
+SKIN_PRUNE = 0.15  # Puppeteer's post-filter (filter_thre): drop weights below 0.15·rowmax, renormalize
 SHAPE_SEED = 0  # surface samples for the shape encoder: fixed, so a mesh always gets the same latents
 
 Progress = Callable[[float, str], None]
@@ -75,7 +77,7 @@ class Rigger:
         temperature: float = 0.0,
         top_k: int = 0,
         top_p: float = 1.0,
-        max_joints: int | None = None,
+        max_joints: int | None = DEFAULT_MAX_JOINTS,
         progress: Progress = _no_progress,
     ) -> Skeleton:
         """Stage 1: a skeleton for ``mesh`` that follows the skeletal ``prompt``.
@@ -175,7 +177,7 @@ class Rigger:
             progress(0.5, "predicting weights")
             normals = np.asarray(mesh.vertex_normals, np.float32)
             net = model if (tokens is not None or not isinstance(model, SkinningPredictor)) else model.backbone
-            w = predict_weights(net, vertices, normals, skeleton, latents[0], tokens)
+            w = predict_weights(net, vertices, normals, skeleton, latents[0], tokens, prune=SKIN_PRUNE)
         return check_weights(w, len(vertices), skeleton.num_joints)
 
     def rig(self, mesh: trimesh.Trimesh, skeleton_prompt=None, rigidity_prompt=None, view=None, seed: int = 0) -> Rig:

@@ -253,8 +253,15 @@ class SkeletonGenerator(nn.Module):
         grammar.step(b.bos_id)
         x = torch.cat([prefix, self.backbone.embed_tokens(torch.tensor([tokens], device=prefix.device))], dim=1)
         h = self.backbone.run(x, caches=caches, hook=hook)[0, -1]  # (D,)
+        seen: dict[tuple[int, int], list[int]] = {}  # (x, y) bins of complete joints → their z bins
         while True:
             mask = torch.from_numpy(grammar.mask().copy())
+            if grammar.pending == 1:
+                # The next token closes a joint. Two joints in one bin are one joint, and an AR model that
+                # starts repeating itself would loop until max_tokens: never emit a joint twice.
+                repeats = seen.get((tokens[-2], tokens[-1]))
+                if repeats and mask[: b.pad_id].sum() > len(repeats):
+                    mask[repeats] = False
             if grammar.at_joint_boundary and len(tokens) + MAX_BONE_TOKENS + 1 > b.max_tokens:
                 mask = torch.zeros_like(mask)  # another bone might not fit the position table: stop here
                 mask[b.eos_id] = True
@@ -262,8 +269,11 @@ class SkeletonGenerator(nn.Module):
                 raise RigError(f"Skeleton decoding reached a state with no allowed token after {len(tokens)} tokens.")
             logits = self.backbone.logits(h).float().cpu()  # (V,)
             tok = _pick(logits, mask, greedy=greedy, temperature=temperature, top_k=top_k, top_p=top_p, gen=gen)
+            closes_joint = grammar.pending == 1
             grammar.step(tok)
             tokens.append(tok)
+            if closes_joint:
+                seen.setdefault((tokens[-3], tokens[-2]), []).append(tok)
             if tok == b.eos_id:
                 return tokens
             if len(tokens) >= b.max_tokens:
