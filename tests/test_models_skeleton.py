@@ -123,6 +123,15 @@ def test_decoding_always_yields_a_valid_tree(fusion, seed):
             assert np.isfinite(sk.joints).all() and (np.abs(sk.joints) <= 1).all()
 
 
+def test_decoding_never_repeats_a_joint():
+    # A random backbone is the worst case for loops; every decoded joint must sit in its own bin.
+    gen = tiny_generator("full", seed=1)
+    points, _, _ = inputs(1, B=1)
+    toks = gen.generate_tokens(gen.backbone.encode_shape(points), None, greedy=True, max_joints=40)
+    joints = SkeletonTokenizer().decode(toks).joints
+    assert len(np.unique(np.round(joints, 5), axis=0)) == len(joints)
+
+
 def test_token_budget_closes_the_tree():
     torch.manual_seed(0)
     gen = SkeletonGenerator(SkeletonGeneratorConfig(backbone=tiny_backbone_config(max_tokens=24), media_dim=MEDIA_DIM))
