@@ -5,6 +5,7 @@ different times combine into one report.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import platform
@@ -70,7 +71,6 @@ def record(section: str, tables: dict, *, notes: list[str] | None = None, docs: 
     """
     docs.mkdir(parents=True, exist_ok=True)
     path = docs / "results.json"
-    data = json.loads(path.read_text()) if path.exists() else {}
     entry = {
         "command": "python -m viprig.bench " + " ".join(sys.argv[1:]),
         "commit": commit(),
@@ -79,9 +79,13 @@ def record(section: str, tables: dict, *, notes: list[str] | None = None, docs: 
         "tables": _plain(tables),
         "notes": notes or [],
     }
-    data[section] = entry
-    path.write_text(json.dumps(data, indent=1) + "\n")
-    (docs / "RESULTS.md").write_text(render_markdown(data))
+    # sections may be benchmarked by parallel processes: read-modify-write under an exclusive lock
+    with open(docs / ".results.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        data = json.loads(path.read_text()) if path.exists() else {}
+        data[section] = entry
+        path.write_text(json.dumps(data, indent=1) + "\n")
+        (docs / "RESULTS.md").write_text(render_markdown(data))
     return entry
 
 
