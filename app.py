@@ -40,6 +40,8 @@ SESSIONS = Path(tempfile.gettempdir()) / "viprig-sessions"
 DEFAULT_EXAMPLE = "synth_biped.glb"
 # Gradio recognizes a handler's progress parameter by this default and swaps in a fresh tracker per call.
 PROGRESS = gr.Progress()
+# How "Generate skeleton" turns the drawing into 3D: the learned stage 1, or the geometric lift (viprig.sketch).
+METHODS = ("learned model (ViP-Rig stage 1)", "geometric lift of the drawn joints")
 log = logging.getLogger("viprig.app")
 
 
@@ -153,13 +155,21 @@ class Handlers:
 
     @guarded(N)
     def generate(
-        self, s: Session | None, pad: dict | None, seed: float, temperature: float, max_joints: float, progress=PROGRESS
+        self,
+        s: Session | None,
+        pad: dict | None,
+        seed: float,
+        temperature: float,
+        max_joints: float,
+        method: str = METHODS[0],
+        progress=PROGRESS,
     ) -> tuple:
         """Prompt-first rigging: the drawing on the skeleton pad steers the generator."""
         s = _need(s)
         prompt = s.read_skeleton_pad(pad)
         progress(0.0, desc="Generating a skeleton from your drawing…")
         decode = _decode(seed, temperature, max_joints)
+        decode["method"] = "lift" if method == METHODS[1] else "model"
         skeleton = self.rigger.generate_skeleton(s.mesh, prompt, s.view, progress=_report(progress), **decode)
         s.push(skeleton, "prompt")
         return self._refresh(s, f"Generated {skeleton.num_joints} joints from the drawing.", rigidity_pad=False)
@@ -319,6 +329,7 @@ def build_demo(rigger: Rigger, example: str | None = None) -> gr.Blocks:
                     max_joints = gr.Slider(
                         2, MAX_JOINTS, value=_default(gen, "max_joints", MAX_JOINTS), step=1, label="Max joints"
                     )
+                    method = gr.Radio(list(METHODS), value=METHODS[0], label="Skeleton from the drawing")
             with gr.Column():
                 gr.Markdown("### 2. Skinning: red rigid, yellow transitional, blue flexible")
                 rigidity_colors = [RIGIDITY_COLORS[k] for k in (RIGID, TRANSITIONAL, FLEXIBLE)]
@@ -348,7 +359,7 @@ def build_demo(rigger: Rigger, example: str | None = None) -> gr.Blocks:
         example_menu.input(h.open_example, [example_menu, view], outputs, api_name="example")
         view.input(h.set_view, [state, view], outputs, api_name="view")
         auto_btn.click(h.auto_rig, [state, *decode], outputs, api_name="auto_rig")
-        gen_btn.click(h.generate, [state, skeleton_pad, *decode], outputs, api_name="generate")
+        gen_btn.click(h.generate, [state, skeleton_pad, *decode, method], outputs, api_name="generate")
         undo_btn.click(h.undo, [state], outputs, api_name="undo")
         clear_sk_btn.click(h.clear_skeleton_pad, [state], [status, skeleton_pad], api_name="clear_drawing")
         clear_rg_btn.click(h.clear_rigidity_pad, [state], [status, rigidity_pad], api_name="clear_painting")

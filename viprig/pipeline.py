@@ -78,6 +78,7 @@ class Rigger:
         top_k: int = 0,
         top_p: float = 1.0,
         max_joints: int | None = DEFAULT_MAX_JOINTS,
+        method: str = "model",
         progress: Progress = _no_progress,
     ) -> Skeleton:
         """Stage 1: a skeleton for ``mesh`` that follows the skeletal ``prompt``.
@@ -90,12 +91,16 @@ class Rigger:
             seed: decoding seed (used when ``temperature > 0``) — same inputs and seed, same skeleton.
             temperature: 0 decodes greedily; > 0 samples with ``top_k`` / ``top_p``.
             max_joints: stop after this many joints.
+            method: ``"model"`` (the learned stage 1) or ``"lift"`` (lift the drawn joints into the mesh
+                geometrically, `viprig.sketch`; needs a prompt, ignores the decoding options).
             progress: ``progress(fraction, message)`` callback.
 
         Returns:
             A `Skeleton` in the model frame.
         """
         _check_mesh(mesh)
+        if method not in ("model", "lift"):
+            raise RigError(f"Unknown skeleton method {method!r}; use 'model' or 'lift'.")
         image = None
         if prompt is not None:
             from .prompts.drawing import read_skeleton_drawing
@@ -104,7 +109,7 @@ class Rigger:
             view = view if view is not None else self.select_view(mesh)
             progress(0.1, "reading the sketch")
             image = read_skeleton_drawing(prompt, background=render(mesh, view), size=view.size)
-        if self.skeleton_model is None:
+        if self.skeleton_model is None or method == "lift":
             if image is None:
                 raise RigError("Auto rig needs the skeleton weights, which are not installed; draw a skeleton instead.")
             from .sketch import sketch_skeleton
