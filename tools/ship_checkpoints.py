@@ -12,9 +12,11 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 from pathlib import Path
 
-from viprig.hub import render_card
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from viprig.hub import render_card  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
