@@ -10,11 +10,14 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 import trimesh
 from PIL import Image
+
+if TYPE_CHECKING:  # torch loads only when a model runs, so `import viprig` stays light
+    import torch
 
 from .errors import RigError
 from .rig import Rig, check_weights
@@ -116,6 +119,8 @@ class Rigger:
 
             progress(0.5, "lifting the sketch into the mesh")
             return sketch_skeleton(mesh, image, view)
+        import torch
+
         model = self.skeleton_model
         progress(0.2, "encoding the shape")
         with torch.inference_mode():
@@ -172,6 +177,8 @@ class Rigger:
             progress(0.3, "bone heat (no trained skinning weights)")
             w = bone_heat_weights(vertices, np.asarray(mesh.faces), skeleton)
             return check_weights(w, len(vertices), skeleton.num_joints)
+        import torch
+
         from .models.skinning_predictor import SkinningPredictor, predict_weights
 
         model = self.skinning_model
@@ -193,6 +200,8 @@ class Rigger:
         return Rig(mesh=mesh, skeleton=skeleton, weights=weights)
 
     def _prompt_tokens(self, image: Image.Image | None) -> torch.Tensor | None:
+        import torch
+
         if image is None:
             return None
         if self.visual_encoder is None:
@@ -203,6 +212,8 @@ class Rigger:
 
 def _shape_latents(backbone, mesh: trimesh.Trimesh) -> torch.Tensor:
     """(1, L, D) shape latents of a mesh from a backbone's own shape encoder (fixed surface samples)."""
+    import torch
+
     from .models.sampling import surface_features
 
     pts = surface_features(mesh, backbone.config.shape.num_points, SHAPE_SEED)
