@@ -123,6 +123,7 @@ def test_sketch_paint_export_in_the_browser(url, tmp_path):
             while (now := status.inner_text()) == before or not re.search(expect, now):
                 assert time.monotonic() < deadline, f"no '{expect}' after {button}; status: {now}"
                 time.sleep(0.25)
+            time.sleep(1.0)  # the pads fade their old value out only after the status changes
             ready(*pads)
             page.screenshot(path=SHOTS / shot, full_page=True)
             return now

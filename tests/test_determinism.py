@@ -184,7 +184,10 @@ viprig.skeleton_prompt(mesh, sk, view, perturb=1)
 viprig.rigidity_prompt(mesh, w, view, perturb=1)
 viprig.Rig(mesh=mesh, skeleton=sk, weights=w).export_glb(sys.argv[2])
 heap_mb = tracemalloc.get_traced_memory()[1] / 2**20
-print(len(mesh.faces), heap_mb, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss across exec, so it would report the (large) pytest
+# parent this process was forked from; the high-water mark of this process's own memory is VmHWM.
+hwm_kb = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:"))
+print(len(mesh.faces), heap_mb, hwm_kb / 1024)
 """
 
 

@@ -27,7 +27,7 @@ def _median_time(fn, repeats: int = 3) -> float:
 
 
 _PEAK_SCRIPT = """
-import os, resource, json, sys
+import os, json, sys
 os.environ["PYOPENGL_PLATFORM"] = "egl"
 import numpy as np, trimesh, torch, viprig
 torch.set_num_threads(1)
@@ -35,10 +35,10 @@ n = int(sys.argv[1])
 mesh = viprig.mesh.prepare_mesh(trimesh.creation.icosphere(subdivisions=n))
 rigger = viprig.load()
 skel = viprig.Skeleton(np.stack([np.zeros(60), np.linspace(-0.9, 0.9, 60), np.zeros(60)], 1), np.arange(60) - 1)
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 w = rigger.predict_skinning(mesh, skel)
-print(json.dumps({"vertices": len(mesh.vertices), "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                  "before_mb": base / 1024}))
+# VmHWM is this process's own high-water mark (ru_maxrss would include the parent it was forked from)
+hwm = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:"))
+print(json.dumps({"vertices": len(mesh.vertices), "peak_mb": hwm / 1024}))
 """
 
 
