@@ -45,11 +45,7 @@ class Attention(nn.Module):
         k = k.view(B, k.shape[1], self.heads, -1).transpose(1, 2)  # (B, H, M, d)
         v = v.view(B, v.shape[1], self.heads, -1).transpose(1, 2)
         if cache is not None:
-            # self-attention decoding: append the new keys/values to what earlier steps computed
-            if "k" in cache:
-                k = torch.cat([cache["k"], k], dim=2)
-                v = torch.cat([cache["v"], v], dim=2)
-            cache["k"], cache["v"] = k, v
+            k, v = _append_to_cache(cache, k, v)
         mask = None
         if bias is not None:
             mask = bias
@@ -57,7 +53,7 @@ class Attention(nn.Module):
             km = torch.zeros(key_mask.shape, dtype=q.dtype, device=q.device).masked_fill(~key_mask, -math.inf)
             km = km[:, None, None, :]
             mask = km if mask is None else mask + km
-        if causal:
+        if causal and N > 1:  # one query at the end of the sequence may see every key: no mask needed
             M = k.shape[2]
             # queries are the last N positions of the M keys (prefix or cache sits before them)
             idx_q = torch.arange(M - N, M, device=x.device)[:, None]
@@ -66,6 +62,28 @@ class Attention(nn.Module):
             mask = cm if mask is None else mask + cm
         out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, H, N, d)
         return self.to_out(out.transpose(1, 2).reshape(B, N, D))
+
+
+def _append_to_cache(cache: dict, k: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Self-attention decoding: append new keys/values (B, H, N, d) to the earlier steps' and return all.
+
+    The buffers grow by doubling, so a T-token decode copies O(T) values in all instead of
+    re-concatenating the whole cache at every step.
+    """
+    n0, N = cache.get("n", 0), k.shape[2]
+    buf_k = cache.get("k")
+    if buf_k is None or n0 + N > buf_k.shape[2]:
+        cap = max(2 * (n0 + N), 64)
+        new_k = k.new_empty(k.shape[0], k.shape[1], cap, k.shape[3])
+        new_v = v.new_empty(v.shape[0], v.shape[1], cap, v.shape[3])
+        if n0:
+            new_k[:, :, :n0] = buf_k[:, :, :n0]
+            new_v[:, :, :n0] = cache["v"][:, :, :n0]
+        cache["k"], cache["v"] = new_k, new_v
+    cache["k"][:, :, n0 : n0 + N] = k
+    cache["v"][:, :, n0 : n0 + N] = v
+    cache["n"] = n0 + N
+    return cache["k"][:, :, : n0 + N], cache["v"][:, :, : n0 + N]
 
 
 class FeedForward(nn.Module):
