@@ -5,14 +5,19 @@ rasterizer that uses exactly `View.project`, because pyrender resolves 4x MSAA (
 triangle edges) and linearizes orthographic depth with the perspective formula. Pixel centres are sampled
 (as OpenGL does), so both agree to well under a pixel.
 
-EGL contexts are bound to a thread and not safe to share (DESIGN §9): every OpenGL use creates, renders
-and deletes one `OffscreenRenderer` under the process-wide `RENDER_LOCK`, in the calling thread. Nothing
-OpenGL-related is cached between calls. `render_many` amortizes the context and shader start-up over a
-batch of views.
+EGL contexts are bound to a thread and not safe to share (DESIGN §9). Creating a context, compiling and
+JIT-ing its shaders (Mesa llvmpipe) and deleting it (pyrender's `delete` runs a full `gc.collect`) cost
+several times the draw itself, so one `OffscreenRenderer` per process is kept: every use takes the
+process-wide `RENDER_LOCK`, makes the context current in the calling thread, renders, frees the mesh's
+OpenGL buffers and releases the context again (`eglMakeCurrent(..., EGL_NO_CONTEXT)`), so any thread may
+take it next. A forked child never touches its parent's context (it makes its own). On a platform whose
+context cannot be released (not EGL) a renderer is created and deleted per call, as before.
+`render_many` also shares one set-up over a batch of views.
 """
 
 from __future__ import annotations
 
+import atexit
 import os
 import threading
 from collections.abc import Sequence
@@ -86,8 +91,8 @@ def render_buffers_many(mesh, views: Sequence[View], *, color: bool = True) -> l
     out = []
     for view, col in zip(views, colors):
         uv, z = view._project_raw(V)
-        depth, fid = rasterize(uv, z, F, view.size, cull=+1, perspective=view.projection == "perspective")
-        back, _ = rasterize(uv, z, F, view.size, cull=-1, perspective=view.projection == "perspective")
+        # One pass fills both buffers: camera-facing faces the front z-buffer, back faces the reversed one.
+        (depth, fid), (back, _) = _rasterize(uv, z, F, view.size, (+1, -1), view.projection == "perspective")
         out.append(RenderBuffers(col, depth, fid, back))
     return out
 
@@ -116,7 +121,9 @@ def render_many(mesh, views: Sequence[View]) -> list[np.ndarray]:
     pm = pyrender.Mesh.from_trimesh(tm, material=material, smooth=_smooth_ok(tm))
     images = []
     with RENDER_LOCK:
-        renderer = pyrender.OffscreenRenderer(size, size)
+        kept = os.environ.get("PYOPENGL_PLATFORM") == "egl"
+        # Other platforms cannot release a context from a thread: one renderer per call there.
+        renderer = _kept_renderer(pyrender, size) if kept else pyrender.OffscreenRenderer(size, size)
         try:
             scene = pyrender.Scene(bg_color=[1.0, 1.0, 1.0, 1.0], ambient_light=[0.28, 0.28, 0.28])
             scene.add(pm)
@@ -132,9 +139,81 @@ def render_many(mesh, views: Sequence[View]) -> list[np.ndarray]:
                 scene.set_pose(fill_node, view.pose)
                 img, _ = renderer.render(scene)
                 images.append(np.ascontiguousarray(img[..., :3]))
+            if kept:
+                _release(renderer)
+        except BaseException:
+            if kept:
+                _drop_kept()  # a failed render may leave the context in any state: start clean next time
+            raise
         finally:
-            renderer.delete()
+            if not kept:
+                renderer.delete()
     return images
+
+
+_KEPT: dict = {}  # "renderer": the process's one kept OffscreenRenderer; guarded by RENDER_LOCK
+
+
+def _kept_renderer(pyrender, size: int):
+    """The kept `OffscreenRenderer` at ``size``, current in this thread (call under `RENDER_LOCK`)."""
+    r = _KEPT.get("renderer")
+    if r is not None:
+        try:
+            r._platform.make_current()
+        except Exception:
+            # Another renderer's `delete` terminated the shared EGL display (pyrender calls eglTerminate):
+            # this context is gone, so forget it without touching it and make a new one.
+            _forget(_KEPT.pop("renderer"))
+            r = None
+    if r is None:
+        r = _KEPT["renderer"] = pyrender.OffscreenRenderer(size, size)
+    r.viewport_width = r.viewport_height = size  # pyrender resizes its framebuffers on the next render
+    return r
+
+
+def _release(renderer) -> None:
+    """Free the scene's OpenGL buffers and make the kept context not current in this thread."""
+    from OpenGL.EGL import EGL_NO_CONTEXT, EGL_NO_SURFACE, eglMakeCurrent
+
+    inner = renderer._renderer
+    for mesh in inner._meshes:
+        for p in mesh.primitives:
+            p.delete()
+    inner._meshes = set()  # no reference to the caller's mesh outlives the call
+    eglMakeCurrent(renderer._platform._egl_display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT)
+
+
+def _drop_kept() -> None:
+    """Delete the kept renderer (call under `RENDER_LOCK`); the next render makes a new one."""
+    r = _KEPT.pop("renderer", None)
+    if r is not None:
+        try:
+            r.delete()
+        except Exception:  # pragma: no cover - the context is unusable either way
+            _forget(r)
+
+
+def _forget(r) -> None:
+    """Disarm a renderer whose context must not be touched: pyrender's ``__del__`` methods would delete it."""
+    for obj, method in ((r, "delete"), (r._renderer, "delete"), (r._platform, "delete_context")):
+        if obj is not None:
+            setattr(obj, method, lambda: None)
+
+
+def _after_fork_in_child() -> None:
+    # The parent's context is not this process's to use or delete; the child makes its own when it renders.
+    r = _KEPT.pop("renderer", None)
+    if r is not None:
+        _forget(r)
+
+
+def _delete_at_exit() -> None:
+    with RENDER_LOCK:
+        _drop_kept()
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+atexit.register(_delete_at_exit)
 
 
 def rasterize(
@@ -152,25 +231,37 @@ def rasterize(
     Returns:
         ``depth`` (S, S) float32 (inf on background) and ``face_id`` (S, S) int32 (-1 on background).
     """
+    return _rasterize(uv, depth, faces, size, (cull,), perspective)[0]
+
+
+def _rasterize(uv, depth, faces, size, culls, perspective) -> list[tuple[np.ndarray, np.ndarray]]:
+    """`rasterize` for several ``cull`` settings in one pass (each a z-buffer of its own, stacked)."""
     S = int(size)
-    zbuf = np.full(S * S, np.inf)
-    fbuf = np.full(S * S, -1, np.int64)
-    tri = uv[faces]  # (F, 3, 2)
-    tz = depth[faces]
-    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # image v points down: camera-facing CCW gives area < 0
-    keep = (np.abs(area) > 1e-12) & (tz > ZNEAR).all(1) & (tz < ZFAR).all(1)
-    if cull > 0:
-        keep &= area < 0
-    elif cull < 0:
-        keep &= area > 0
-    lo = np.ceil(tri.min(1) - 0.5).astype(np.int64)
-    hi = np.floor(tri.max(1) - 0.5).astype(np.int64)
-    lo, hi = np.maximum(lo, 0), np.minimum(hi, S - 1)
+    B = len(culls)
+    zbuf = np.full(B * S * S, np.inf)
+    fbuf = np.full(B * S * S, -1, np.int64)
+    faces = np.asarray(faces)
+    # Per-corner columns (elementwise min / max of three columns is much faster than reducing a size-3 axis).
+    x = [uv[faces[:, k], 0] for k in range(3)]
+    y = [uv[faces[:, k], 1] for k in range(3)]
+    tz = [depth[faces[:, k]] for k in range(3)]
+    dx1, dy1, dx2, dy2 = x[1] - x[0], y[1] - y[0], x[2] - x[0], y[2] - y[0]
+    area = dx1 * dy2 - dy1 * dx2  # image v points down: camera-facing CCW gives area < 0
+    keep = np.abs(area) > 1e-12
+    for z in tz:
+        keep &= (z > ZNEAR) & (z < ZFAR)
+    # Which stacked buffer each face goes to (-1: none); `culls` must pick disjoint faces, e.g. (+1, -1).
+    slot = np.full(len(area), -1, np.int64)
+    for b, cull in reversed(list(enumerate(culls))):
+        slot[keep & (area < 0 if cull > 0 else area > 0 if cull < 0 else True)] = b
+    lo = np.stack([np.minimum(np.minimum(x[0], x[1]), x[2]), np.minimum(np.minimum(y[0], y[1]), y[2])], 1)
+    hi = np.stack([np.maximum(np.maximum(x[0], x[1]), x[2]), np.maximum(np.maximum(y[0], y[1]), y[2])], 1)
+    lo = np.maximum(np.ceil(lo - 0.5).astype(np.int64), 0)
+    hi = np.minimum(np.floor(hi - 0.5).astype(np.int64), S - 1)
     n = hi - lo + 1
-    keep &= (n > 0).all(1)
-    idx = np.flatnonzero(keep)
+    idx = np.flatnonzero((slot >= 0) & (n[:, 0] > 0) & (n[:, 1] > 0))
     if len(idx):
+        geo = (x[0], y[0], dx1, dy1, dx2, dy2, area, *tz)
         counts = n[idx, 0] * n[idx, 1]
         # Chunk by candidate count so a few screen-filling triangles cannot exhaust memory.
         cum = np.cumsum(counts)
@@ -178,31 +269,32 @@ def rasterize(
         while start < len(idx):
             done = cum[start - 1] if start else 0
             stop = max(int(np.searchsorted(cum, done + _CHUNK, side="right")), start + 1)
-            _raster_chunk(idx[start:stop], counts[start:stop], tri, tz, area, lo, n, S, zbuf, fbuf, perspective)
+            _raster_chunk(idx[start:stop], counts[start:stop], geo, slot, lo, n, S, zbuf, fbuf, perspective)
             start = stop
-    return zbuf.reshape(S, S).astype(np.float32), fbuf.reshape(S, S).astype(np.int32)
+    zbuf, fbuf = zbuf.reshape(B, S, S).astype(np.float32), fbuf.reshape(B, S, S).astype(np.int32)
+    return [(zbuf[b], fbuf[b]) for b in range(B)]
 
 
-def _raster_chunk(idx, counts, tri, tz, area, lo, n, S, zbuf, fbuf, perspective) -> None:
+def _raster_chunk(idx, counts, geo, slot, lo, n, S, zbuf, fbuf, perspective) -> None:
+    x0, y0, dx1, dy1, dx2, dy2, area, z0, z1, z2 = geo
     f = np.repeat(idx, counts)
     k = np.arange(len(f)) - np.repeat(np.cumsum(counts) - counts, counts)
     nx = n[f, 0]
     px = lo[f, 0] + k % nx + 0.5
     py = lo[f, 1] + k // nx + 0.5
-    t = tri[f]
     a = area[f]
+    qx, qy = px - x0[f], py - y0[f]
     # Barycentric coordinates from edge functions (sub-triangle areas over the full area).
-    w1 = ((px - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1]) - (py - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])) / a
-    w2 = ((t[:, 1, 0] - t[:, 0, 0]) * (py - t[:, 0, 1]) - (t[:, 1, 1] - t[:, 0, 1]) * (px - t[:, 0, 0])) / a
+    w1 = (qx * dy2[f] - qy * dx2[f]) / a
+    w2 = (dx1[f] * qy - dy1[f] * qx) / a
     w0 = 1.0 - w1 - w2
     inside = (w0 >= -1e-9) & (w1 >= -1e-9) & (w2 >= -1e-9)
     f, w0, w1, w2 = f[inside], w0[inside], w1[inside], w2[inside]
-    pix = ((py[inside] - 0.5) * S + (px[inside] - 0.5)).astype(np.int64)
-    z3 = tz[f]
+    pix = ((py[inside] - 0.5) * S + (px[inside] - 0.5)).astype(np.int64) + slot[f] * (S * S)
     if perspective:
-        z = 1.0 / (w0 / z3[:, 0] + w1 / z3[:, 1] + w2 / z3[:, 2])
+        z = 1.0 / (w0 / z0[f] + w1 / z1[f] + w2 / z2[f])
     else:
-        z = w0 * z3[:, 0] + w1 * z3[:, 1] + w2 * z3[:, 2]
+        z = w0 * z0[f] + w1 * z1[f] + w2 * z2[f]
     np.minimum.at(zbuf, pix, z)
     win = z <= zbuf[pix]
     fbuf[pix[win]] = f[win]

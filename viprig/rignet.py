@@ -189,14 +189,21 @@ def write_rignet(rig: Rig, directory: str | os.PathLike, *, name: str = "model")
     joints = norm.to_user(rig.skeleton.joints).astype(np.float64)
     names = _token_names(rig.skeleton.names)
     obj_path, txt_path = out / f"{name}.obj", out / f"{name}_rig.txt"
-    lines = [f"v {x:.8g} {y:.8g} {z:.8g}" for x, y, z in verts]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in np.asarray(rig.mesh.faces)]
+    # Python floats and ints (.tolist()) format several times faster than numpy scalars, to the same text.
+    lines = [f"v {x:.8g} {y:.8g} {z:.8g}" for x, y, z in verts.tolist()]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in np.asarray(rig.mesh.faces, np.int64).tolist()]
     obj_path.write_text("\n".join(lines) + "\n")
-    rec = [f"joints {n} {x:.8g} {y:.8g} {z:.8g}" for n, (x, y, z) in zip(names, joints)]
+    rec = [f"joints {n} {x:.8g} {y:.8g} {z:.8g}" for n, (x, y, z) in zip(names, joints.tolist())]
     rec.append(f"root {names[rig.skeleton.root]}")
-    for v, row in enumerate(rig.weights):
-        nz = np.flatnonzero(row > 0)
-        rec.append(f"skin {v} " + " ".join(f"{names[j]} {row[j]:.6f}" for j in nz))
+    w = np.asarray(rig.weights)
+    rows, cols = np.nonzero(w > 0)  # row-major: each vertex's joints in increasing order
+    # float() of each weight's own dtype, as formatting the numpy scalar does
+    text = [f"{names[j]} {x:.6f}" for j, x in zip(cols.tolist(), w[rows, cols].tolist())]
+    ends = np.searchsorted(rows, np.arange(len(w)), side="right").tolist()
+    start = 0
+    for v, end in enumerate(ends):
+        rec.append(f"skin {v} " + " ".join(text[start:end]))
+        start = end
     kids = rig.skeleton.children()
     queue = deque([rig.skeleton.root])
     while queue:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -141,13 +142,15 @@ class View:
         return view
 
     # ----------------------------------------------------------------- camera geometry
-    @property
+    @cached_property  # a frozen instance never changes; read-only so no caller can alter the cached value
     def rotation(self) -> np.ndarray:
         """(3, 3) rows = camera x (image right), y (image up), z (towards the camera) in mesh coordinates."""
         z = np.asarray(self.direction)
         x = np.cross(np.asarray(self.up), z)
         x /= np.linalg.norm(x)
-        return np.stack([x, np.cross(z, x), z])
+        R = np.stack([x, np.cross(z, x), z])
+        R.setflags(write=False)
+        return R
 
     @property
     def distance(self) -> float:

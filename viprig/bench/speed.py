@@ -6,6 +6,7 @@ Each measurement is the median of a few repeats on this machine; no timed assert
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -123,7 +124,10 @@ def _mesh_with_vertices(n: int):
 
 def _throughputs() -> list[list]:
     """SynthRig characters/s (all variants and styles' weights) and prompt images/s at 224²."""
+    from types import SimpleNamespace
+
     from ..prompts import rigidity_prompt, skeleton_prompt
+    from ..prompts.dataset import prompt_pairs
     from ..render import render_buffers
     from ..synth import generate_character, split_seeds
 
@@ -148,12 +152,28 @@ def _throughputs() -> list[list]:
             rigidity_prompt(ch.mesh, ch.skin(v, 0), view, buffers=buffers)
             n_img += 2
     wall = time.perf_counter() - t0
+    # What training and the prompt cache do per sample (`prompt_pairs`): pick the sample's view, render it
+    # once, draw its perturbed skeletal and rigidity prompts: two images per render, view choice included.
+    samples = [
+        SimpleNamespace(mesh=c.mesh, skeleton=s, weights=c.skin(v, 0)) for c in chars for v, s in enumerate(c.variants)
+    ]
+    t0 = time.perf_counter()
+    for i, sample in enumerate(samples):
+        prompt_pairs(sample, seed=i)
+    wall_train = time.perf_counter() - t0
     faces = int(np.median([len(c.mesh.faces) for c in chars]))
     rate_chars = f"{len(seeds) / cpu:.1f} characters/s per core (target ≥ 5)"
     rate_images = f"{n_img / wall:.1f} images/s (target ≥ 20)"
+    rate_train = f"{2 * len(samples) / wall_train:.1f} images/s"
     return [
         [f"SynthRig generation, {len(seeds)} characters (CPU time)", cpu / len(seeds), rate_chars],
-        [f"prompt images at 224² (one render per view, median {faces:,} faces)", wall / n_img, rate_images],
+        [f"prompt images at 224² (one render per view, clean, median {faces:,} faces)", wall / n_img, rate_images],
+        [
+            f"prompt images at 224², training path (`prompt_pairs`: view choice, one render, 2 perturbed prompts "
+            f"per sample; {len(samples)} samples)",
+            wall_train / (2 * len(samples)),
+            rate_train,
+        ],
     ]
 
 
@@ -173,31 +193,73 @@ def _adapter_cost(gen) -> list[list]:
     return [[what, t_k, f"dense/resampled cost {t_d / t_k:.2f}x"]]
 
 
-def _app_round_trip(rigger) -> list[list]:
-    """The app's round trip on a ~20k-face mesh: render, both stages, plots, export (what the handlers do)."""
+ROUND_TRIP_SEED = 2_000_029  # the test character with the fewest faces among the first 30 (7,592)
+
+
+def _app_round_trip(rigger, repeats: int = 3) -> list[list]:
+    """The app's round trip on a >= 20k-face mesh, step by step as its handlers run them (no Gradio).
+
+    Open (view choice, both pads, skeleton plot), generate from a drawing on the skeleton pad (pad read,
+    stage 1, pads and plot again), predict skinning (stage 2, the three plots), export (GLB, rig.txt).
+    Pads are PNG-encoded and figures serialized to JSON, as Gradio does before sending them. The mesh is
+    a SynthRig test character subdivided once (each face into four): no generated character reaches 20k
+    faces. Median of ``repeats`` round trips; the first one (fresh imports and caches) is noted apart.
+    """
+    import io
     import tempfile
 
+    import trimesh
+
     from ..plots import rigidity_figure, skeleton_figure, weights_figure
-    from ..prompts import skeleton_prompt
+    from ..prompts import strokes_from_skeleton
     from ..session import Session
     from ..synth import generate_character
 
-    # the largest of a few test characters (SynthRig tops out near 16k faces), subdivided past 20k if needed
-    ch = max((generate_character(2_000_000 + i) for i in range(8)), key=lambda c: len(c.mesh.faces))
-    with tempfile.TemporaryDirectory() as tmp:
-        path = f"{tmp}/mesh.glb"
-        ch.mesh.export(path)
-        t0 = time.perf_counter()
-        s = Session.open(path, tmp, rigger=rigger)
-        s.rendering()
-        prompt = skeleton_prompt(s.mesh, ch.variants[0], s.view)
-        skel = rigger.generate_skeleton(s.mesh, prompt, s.view)
-        w = rigger.predict_skinning(s.mesh, skel, None, s.view)
-        s.push(skel, "prompt")
-        s.set_weights(w)
-        for fig in (skeleton_figure(s.mesh, skel), weights_figure(s.mesh, w, 0), rigidity_figure(s.mesh, w, skel)):
+    ch = generate_character(ROUND_TRIP_SEED)
+    V, F = trimesh.remesh.subdivide(ch.mesh.vertices, ch.mesh.faces)
+    mesh = trimesh.Trimesh(V, F, process=False)
+
+    def png(image) -> None:
+        image.save(io.BytesIO(), format="PNG")
+
+    def refresh(s, pads: tuple[bool, bool] = (True, True)) -> None:  # app.Handlers._refresh
+        d = s.view.direction
+        for want, pad in zip(pads, (s.skeleton_canvas, s.rigidity_canvas)):
+            if want:
+                p = pad()
+                for image in (p["background"], *p["layers"], p["composite"]):
+                    png(image)
+        figs = [skeleton_figure(s.mesh, s.skeleton, title="mesh and skeleton", direction=d)]
+        if s.weights is not None:
+            j = int(s.weights.sum(0).argmax())
+            figs += [weights_figure(s.mesh, s.weights, j, s.skeleton, direction=d)]
+            figs += [rigidity_figure(s.mesh, s.weights, s.skeleton, direction=d)]
+        for fig in figs:
             fig.to_json()
-        s.export()
-        t = time.perf_counter() - t0
-    what = f"app round trip, {len(ch.mesh.faces):,} faces (load, render, both stages, 3 plots, export)"
-    return [[what, t, "target ≤ 3 s"]]
+
+    def once(tmp: str) -> float:
+        os.makedirs(tmp)
+        path = f"{tmp}/mesh.glb"
+        mesh.export(path)
+        t0 = time.perf_counter()
+        s = Session.open(path, tmp, rigger=rigger)  # open_file
+        refresh(s)
+        # generate: a person-like drawing of the character's skeleton on the skeleton pad
+        layer = strokes_from_skeleton(ch.variants[0], s.canvas_view, perturb=0)
+        pad = {"background": s.rendering(), "layers": [layer], "composite": s.rendering()}
+        skel = rigger.generate_skeleton(s.mesh, s.read_skeleton_pad(pad), s.view)
+        s.push(skel, "prompt")
+        refresh(s, (True, False))
+        w = rigger.predict_skinning(s.mesh, s.skeleton, s.read_rigidity_pad(None), s.view)  # predict
+        s.set_weights(w)
+        refresh(s, (False, False))
+        s.export()  # export
+        return time.perf_counter() - t0
+
+    with tempfile.TemporaryDirectory() as tmp:
+        times = [once(f"{tmp}/{i}") for i in range(repeats)]
+    what = (
+        f"app round trip, SynthRig test character {ROUND_TRIP_SEED} subdivided once, {len(mesh.faces):,} faces "
+        "(open, pads, both stages, 3 plots, export)"
+    )
+    return [[what, statistics.median(times[1:] or times), f"target ≤ 3 s; first run {times[0]:.2f} s"]]
