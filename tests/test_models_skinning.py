@@ -21,12 +21,12 @@ from viprig.skeleton import Skeleton
 VIS_DIM = 24
 
 
-def tiny_config(variant: str = "full", jpca_depth: int = 2) -> SkinningPredictorConfig:
+def tiny_config(variant: str = "full", jpca_depth: int = 2, spatial: bool = False, **kw) -> SkinningPredictorConfig:
     shape = ShapeEncoderConfig(num_points=64, num_latents=8, dim=16, depth=1, heads=2, num_freqs=2)
     bb = SkinningBackboneConfig(shape=shape, dim=32, heads=2, joint_depth=1, jpca_depth=jpca_depth, hop_embed_dim=8)
     return SkinningPredictorConfig(
-        backbone=bb, variant=variant, vis_dim=VIS_DIM, prompt_dim=16, num_queries=4, resampler_depth=1, heads=2,
-        gamma_hidden=8,
+        backbone=bb, variant=variant, vis_dim=VIS_DIM, prompt_dim=16, num_queries=kw.pop("num_queries", 4),
+        resampler_depth=1, heads=2, gamma_hidden=8, spatial=spatial, pos_freqs=2, **kw,
     )  # fmt: skip
 
 
@@ -45,8 +45,20 @@ def batch(seed: int = 0, B: int = 2, N: int = 150, J: int = 6):
     mask = torch.ones(B, J, dtype=torch.bool)
     mask[1, J - 2 :] = False
     lat = torch.randn(B, 8, 16, generator=g)
-    tokens = torch.randn(B, 10, VIS_DIM, generator=g)
+    tokens = torch.randn(B, 10, VIS_DIM, generator=g)  # 1 + 3x3: a CLS token and a patch grid
     return pts, joints, hops, mask, lat, tokens
+
+
+def positions(B: int = 2, N: int = 150, J: int = 6, seed: int = 1) -> dict:
+    """Random prompt-view positions (u, v in [-1, 1], a visibility flag) for `batch`'s points and joints."""
+    g = torch.Generator().manual_seed(seed)
+
+    def pos(n):
+        return torch.cat(
+            [torch.rand(B, n, 2, generator=g) * 2 - 1, (torch.rand(B, n, 1, generator=g) > 0.3).float()], -1
+        )
+
+    return {"point_pos": pos(N), "joint_pos": pos(J)}
 
 
 def model(variant: str = "full", seed: int = 0, **kw) -> SkinningPredictor:
@@ -54,14 +66,16 @@ def model(variant: str = "full", seed: int = 0, **kw) -> SkinningPredictor:
     return SkinningPredictor(tiny_config(variant, **kw)).eval()
 
 
+@pytest.mark.parametrize("spatial", [False, True])
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_fresh_adapters_give_the_backbone_exactly(variant):
-    m = model(variant)
+def test_fresh_adapters_give_the_backbone_exactly(variant, spatial):
+    m = model(variant, spatial=spatial)
     pts, joints, hops, mask, lat, tokens = batch()
     with torch.no_grad():
         base = m.backbone(pts, joints, hops, mask, lat)
         assert torch.equal(m(pts, joints, hops, mask, lat), base)  # prompt=None is the backbone
         assert torch.equal(m(pts, joints, hops, mask, lat, tokens), base)  # zero gates / unit γ multiplier
+        assert torch.equal(m(pts, joints, hops, mask, lat, tokens, **positions()), base)  # positions too
 
 
 def test_rows_sum_to_one_and_padding_gets_zero():
@@ -95,9 +109,10 @@ def test_128_joints_and_prompt_through_predict_weights():
     np.testing.assert_allclose(w.sum(1), 1, atol=1e-5)
 
 
+@pytest.mark.parametrize("spatial", [False, True])
 @pytest.mark.parametrize("variant", ["full", "explicit"])
-def test_chunked_equals_unchunked(variant):
-    m = model(variant)
+def test_chunked_equals_unchunked(variant, spatial):
+    m = model(variant, spatial=spatial)
     with torch.no_grad():  # nonzero gates so the adapters take part
         for name, p in m.named_parameters():
             if name.endswith(("alpha", "beta")):
@@ -105,16 +120,20 @@ def test_chunked_equals_unchunked(variant):
         if m.gamma_head is not None:
             torch.nn.init.normal_(m.gamma_head.mlp[-1].weight)
         pts, joints, hops, mask, lat, tokens = batch(N=333)
+        pos = positions(N=333) if spatial else {}
         ctx = pts[:, :100]
         for context in (None, ctx):
-            full = m(pts, joints, hops, mask, lat, tokens, context=context)
-            chunked = m(pts, joints, hops, mask, lat, tokens, context=context, chunk=37)
+            if spatial:
+                pos["context_pos"] = None if context is None else pos["point_pos"][:, :100]
+            full = m(pts, joints, hops, mask, lat, tokens, context=context, **pos)
+            chunked = m(pts, joints, hops, mask, lat, tokens, context=context, chunk=37, **pos)
             torch.testing.assert_close(chunked, full, atol=1e-5, rtol=1e-5)
 
 
-def test_trainable_set_is_resampler_and_adapters():
+@pytest.mark.parametrize("spatial", [False, True])
+def test_trainable_set_is_resampler_and_adapters(spatial):
     for variant in VARIANTS:
-        m = model(variant)
+        m = model(variant, spatial=spatial)
         m.freeze_backbone()
         names = {n.split(".")[0] for n, p in m.named_parameters() if p.requires_grad}
         expected = {"resampler", "gamma_head"} if variant == "explicit" else {"resampler", "adapters"}
@@ -128,20 +147,22 @@ def test_trainable_set_is_resampler_and_adapters():
     }
 
 
+@pytest.mark.parametrize("spatial", [False, True])
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_gradients_reach_only_trainable_parameters(variant):
-    m = model(variant)
+def test_gradients_reach_only_trainable_parameters(variant, spatial):
+    m = model(variant, spatial=spatial)
     m.freeze_backbone()
     m.train()
     m.backbone.eval()
     pts, joints, hops, mask, lat, tokens = batch()
+    pos = positions() if spatial else {}
     q = torch.softmax(torch.randn(2, 150, 6), -1).masked_fill(~mask[:, None], 0)
     q = q / q.sum(-1, keepdim=True)
     opt = torch.optim.AdamW(m.trainable_parameters(), lr=1e-2)
 
     def step():
         opt.zero_grad()
-        kl_loss(m(pts, joints, hops, mask, lat, tokens, log=True), q, mask).backward()
+        kl_loss(m(pts, joints, hops, mask, lat, tokens, log=True, **pos), q, mask).backward()
 
     step()
     if variant == "explicit":
@@ -265,9 +286,21 @@ def test_training_jobs_smoke(tmp_path):
         model=tiny_config("no_joint"), train=train, backbone=str(tmp_path / "bb"), visual=str(tmp_path / "vis"),
         out=str(tmp_path / "ad"), num_points=32, prompts_per_sample=1,
     )  # fmt: skip
-    summary = S.train_adapters(ad_job, samples, d=Dist(), prompt_fn=lambda s, seeds: torch.rand(len(seeds), 3, 64, 64))
+
+    def fake_prompts(s, view, seeds, repaint_seeds):  # random images; repaint the top half of the mesh
+        region = np.asarray(s.mesh.vertices)[:, 1] > 0
+        return torch.rand(len(seeds) + len(repaint_seeds), 3, 64, 64), np.stack([region] * len(repaint_seeds))
+
+    ad_job.repaints_per_sample = 1
+    ad_job.model = tiny_config("no_joint", spatial=True)
+    summary = S.train_adapters(ad_job, samples, d=Dist(), prompt_fn=fake_prompts)
     assert summary["steps"] == 3 and (tmp_path / "ad" / "log.jsonl").read_text().count("\n") == 3
+    assert summary["num_examples"] == 2 * 2  # (1 GT prompt + 1 repaint) per sample
+    feats = torch.load(tmp_path / "ad" / "features.pt", weights_only=False)
+    assert feats["point_pos"][0].shape == (32, 3) and feats["joint_pos"][1].shape == (4, 3)
+    assert feats["regions"][0].shape == (1, 32) and feats["prompts"].shape[:2] == (2, 2)
     pred = load_pretrained(SkinningPredictor, tmp_path / "ad")
+    assert pred.config.spatial
     for k, v in bb.state_dict().items():  # the backbone did not move
         assert torch.equal(pred.backbone.state_dict()[k], v), k
     s = samples[1]
@@ -275,3 +308,109 @@ def test_training_jobs_smoke(tmp_path):
     lat = pred.backbone.encode_shape(torch.from_numpy(np.concatenate([v, v], 1)[None, :64]))
     w = predict_weights(pred, v, v, s.skeleton, lat, vis.encode(torch.rand(1, 3, 64, 64)))
     assert w.shape == (len(v), 4)
+    from viprig.models.skinning_predictor import prompt_positions
+    from viprig.view import select_view
+
+    pos = prompt_positions(s.mesh, s.skeleton, select_view(s.mesh, s.skeleton)[0])
+    w = predict_weights(pred, v, v, s.skeleton, lat, vis.encode(torch.rand(1, 3, 64, 64)), positions=pos)
+    assert w.shape == (len(v), 4)
+
+
+def test_prompt_grid_positions():
+    from viprig.models.adapters import prompt_grid
+
+    pos, is_patch = prompt_grid(1 + 4)
+    assert not is_patch[0] and is_patch[1:].all()
+    torch.testing.assert_close(pos[1:], torch.tensor([[-0.5, -0.5], [0.5, -0.5], [-0.5, 0.5], [0.5, 0.5]]))
+    pos, is_patch = prompt_grid(9)  # no CLS: row-major, x across a row
+    assert is_patch.all() and pos[1, 0] > pos[0, 0] and pos[3, 1] > pos[0, 1]
+    with pytest.raises(ValueError):
+        prompt_grid(7)
+
+
+def test_prompt_positions_project_and_flag_visibility():
+    import trimesh
+
+    from viprig.models.skinning_predictor import prompt_positions
+    from viprig.view import View
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+    sk = Skeleton(np.array([[0.0, 0.0, 0.0], [0.0, 0.3, 0.0], [0.0, 0.0, 3.0]]), np.array([-1, 0, 1]))
+    view = View.canonical("front", size=128)  # looks along -z
+    vpos, jpos = prompt_positions(mesh, sk, view)
+    v = np.asarray(mesh.vertices)
+    assert vpos.shape == (len(v), 3) and jpos.shape == (3, 3) and vpos.dtype == np.float32
+    assert (np.abs(vpos[:, :2]) <= 1).all()
+    assert vpos[v[:, 2] > 0.2, 2].all() and not vpos[v[:, 2] < -0.2, 2].any()  # front seen, back hidden
+    assert jpos[0, 2] == 1 and jpos[1, 2] == 1  # joints inside the sphere
+    assert jpos[1, 1] < jpos[0, 1]  # the upper joint sits higher in the image (v grows downwards)
+    top = v[:, 1].argmax()
+    assert abs(vpos[top, 1] + 0.5 / view.extent) < 0.02  # y = 0.5 at the top of an unfitted view
+
+
+def test_spatial_adapter_reads_the_prompt_near_its_projection():
+    """A point's adapter output changes far more when the paint at its own projection changes than elsewhere."""
+    torch.manual_seed(0)
+    m = SkinningPredictor(tiny_config("full", spatial=True, num_queries=16)).eval()
+    with torch.no_grad():
+        for name, p in m.named_parameters():
+            if name.endswith(("alpha", "beta")):
+                p.fill_(1.0)
+    g = 8
+    tokens = torch.randn(1, 1 + g * g, VIS_DIM)
+    edited = tokens.clone()
+    corner = [1 + r * g + c for r in range(2) for c in range(2)]  # the top-left 2x2 patches
+    edited[0, corner] += 3 * torch.randn(len(corner), VIS_DIM)
+    pos = torch.tensor([[[-0.85, -0.85, 1.0], [0.85, 0.85, 1.0], [0.85, -0.85, 1.0]]])  # near, far, far
+    h = torch.randn(1, 3, 32)
+    with torch.no_grad():
+        a = m.injection(tokens).post_point(h, pos)
+        b = m.injection(edited).post_point(h, pos)
+    change = (a - b).norm(dim=-1)[0]
+    assert change[0] > 3 * change[1] and change[0] > 3 * change[2], change
+
+
+def test_sharpen_rows_and_local_repaint():
+    from viprig.train.rigidity_prompts import sharpen_rows
+
+    q = torch.tensor([[0.6, 0.4, 0.0], [0.2, 0.3, 0.5], [0.5, 0.5, 0.0]])
+    out = sharpen_rows(q, torch.tensor([True, False, False]))
+    torch.testing.assert_close(out, torch.tensor([[1.0, 0.0, 0.0], [0.2, 0.3, 0.5], [0.5, 0.5, 0.0]]))
+    assert sharpen_rows(q, torch.zeros(3, dtype=torch.bool)) is q
+
+
+def test_old_style_prompt_functions_are_recognized():
+    from viprig.train.rigidity_prompts import default_rigidity_prompt, default_rigidity_prompts
+    from viprig.train.skinning import _legacy
+
+    assert _legacy(default_rigidity_prompt) and _legacy(lambda s, seeds: None)
+    assert not _legacy(default_rigidity_prompts) and not _legacy(lambda s, view, seeds, repaint_seeds: None)
+
+
+def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatch):
+    """`Rigger.predict_skinning` hands a spatial model the positions of the view the prompt was drawn in."""
+    import trimesh
+    from test_baselines import tube
+
+    import viprig.models.skinning_predictor as SP
+    from viprig.baselines import bone_heat_weights
+    from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
+    from viprig.pipeline import Rigger
+    from viprig.prompts import rigidity_prompt
+    from viprig.view import select_view
+
+    V, F = tube(n_rings=16, n_sides=10, radius=0.15)
+    mesh = trimesh.Trimesh(V, F, process=False)
+    sk = Skeleton(np.stack([np.zeros(3), np.linspace(-0.8, 0.8, 3), np.zeros(3)], 1), np.arange(3) - 1)
+    torch.manual_seed(0)
+    cfg = tiny_config("full", spatial=True, num_queries=16)
+    cfg.backbone.shape.num_points = 64
+    pred = SkinningPredictor(cfg).eval()
+    vis = VisualEncoder(VisualEncoderConfig(hidden_size=VIS_DIM, num_layers=1, heads=2)).eval()
+    seen = []
+    real = SP.prompt_positions
+    monkeypatch.setattr(SP, "prompt_positions", lambda *a, **k: seen.append(a[2]) or real(*a, **k))
+    view = select_view(mesh, sk)[0]
+    prompt = rigidity_prompt(mesh, bone_heat_weights(V, F, sk), view)
+    w = Rigger(skinning_model=pred, visual_encoder=vis).predict_skinning(mesh, sk, prompt, view)
+    assert w.shape == (len(V), 3) and seen == [view]

@@ -179,7 +179,7 @@ class Rigger:
             return check_weights(w, len(vertices), skeleton.num_joints)
         import torch
 
-        from .models.skinning_predictor import SkinningPredictor, predict_weights
+        from .models.skinning_predictor import SkinningPredictor, predict_weights, prompt_positions
 
         model = self.skinning_model
         progress(0.3, "encoding the shape")
@@ -189,7 +189,11 @@ class Rigger:
             progress(0.5, "predicting weights")
             normals = np.asarray(mesh.vertex_normals, np.float32)
             net = model if (tokens is not None or not isinstance(model, SkinningPredictor)) else model.backbone
-            w = predict_weights(net, vertices, normals, skeleton, latents[0], tokens, prune=SKIN_PRUNE)
+            spatial = tokens is not None and isinstance(model, SkinningPredictor) and model.config.spatial
+            positions = prompt_positions(mesh, skeleton, view) if spatial else None  # where each point sits in the view
+            w = predict_weights(
+                net, vertices, normals, skeleton, latents[0], tokens, prune=SKIN_PRUNE, positions=positions
+            )
         return check_weights(w, len(vertices), skeleton.num_joints)
 
     def rig(self, mesh: trimesh.Trimesh, skeleton_prompt=None, rigidity_prompt=None, view=None, seed: int = 0) -> Rig:

@@ -2,23 +2,85 @@
 
 Both follow Flamingo: resampler queries attend to ``cat(media, latents)``; adapters add
 ``tanh(α)·CrossAttn`` then ``tanh(β)·FFN`` with α = β = 0, so fresh adapters are the identity.
+
+**Spatial correspondence (deviation from the paper, ``spatial=True``; issue #6).** The paper's adapters
+read K global tokens and have no way to know which image region belongs to the point or joint that
+queries them, so a local repaint changes everything a little and nothing much. With ``spatial=True``:
+
+- the media (patch) tokens get a 2-D Fourier encoding of their image position added before the
+  resampler (`prompt_grid` gives the positions; a CLS token gets none);
+- each resampler query owns a learnable image position (initialized on a √K×√K grid) and its attention
+  to the patch tokens gets the additive prior ``−‖p_query − p_patch‖² / (2σ²)`` (σ learnable), so the
+  resampled tokens summarize regions and carry their position;
+- an adapter query (a point or a joint) gets the Fourier encoding of its own position in the prompt
+  view, ``(u, v, visible)``, added to its normalized state, and, when visible, the prior
+  ``−‖p_query − p_token‖² / (2τ_h²)`` towards the tokens near it (τ_h learnable per head, from local to
+  nearly global).
+
+The structure (resampler → K tokens → four tanh-gated cross-attention adapters, gates at zero) is
+unchanged, and fresh adapters still return their input exactly.
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
-from .layers import Attention, FeedForward
+from .layers import Attention, FeedForward, FourierEmbed
+
+POS_DIM = 3  # (u, v, visible): u, v in [-1, 1] (image x right, y down), visible in {0, 1}
+
+
+def prompt_grid(num_tokens: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Image positions of a ViT's tokens: ``(pos (M, 2) in [-1, 1], is_patch (M,) bool)``.
+
+    A square patch grid in row-major order, optionally preceded by one CLS token (which has no position).
+
+    Raises:
+        ValueError: when ``num_tokens`` is neither g² nor 1 + g².
+    """
+    for lead in (1, 0):
+        g = math.isqrt(num_tokens - lead)
+        if g > 0 and g * g == num_tokens - lead:
+            c = (torch.arange(g, dtype=torch.float32) + 0.5) / g * 2 - 1
+            yy, xx = torch.meshgrid(c, c, indexing="ij")
+            pos = torch.cat([torch.zeros(lead, 2), torch.stack([xx, yy], -1).reshape(-1, 2)])
+            is_patch = torch.cat([torch.zeros(lead, dtype=torch.bool), torch.ones(g * g, dtype=torch.bool)])
+            return pos, is_patch
+    raise ValueError(f"{num_tokens} visual tokens are not a square patch grid (with or without a CLS token)")
+
+
+def _sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(..., N, 2), (..., M, 2) → (..., N, M) squared distances."""
+    return ((a[..., :, None, :] - b[..., None, :, :]) ** 2).sum(-1)
 
 
 class PerceiverResampler(nn.Module):
-    """K learnable queries → K tokens summarizing a variable number of media tokens."""
+    """K learnable queries → K tokens summarizing a variable number of media tokens.
 
-    def __init__(self, *, dim: int, media_dim: int, num_queries: int = 32, depth: int = 2, heads: int = 4) -> None:
+    Args:
+        dim: token width; media_dim: input width; num_queries: K; depth: layers; heads: attention heads.
+        spatial: positional encodings and the locality prior described in the module docstring.
+        pos_freqs: Fourier octaves of the position encodings (spatial only).
+    """
+
+    def __init__(
+        self, *, dim: int, media_dim: int, num_queries: int = 32, depth: int = 2, heads: int = 4,
+        spatial: bool = False, pos_freqs: int = 4,
+    ) -> None:  # fmt: skip
         super().__init__()
+        self.spatial = spatial
         self.media_proj = nn.Linear(media_dim, dim)
         self.queries = nn.Parameter(torch.randn(num_queries, dim) * 0.02)
+        if spatial:
+            self.pos_embed = FourierEmbed(in_dim=2, dim=dim, num_freqs=pos_freqs)
+            g = math.ceil(math.sqrt(num_queries))
+            c = (torch.arange(g, dtype=torch.float32) + 0.5) / g * 2 - 1
+            yy, xx = torch.meshgrid(c, c, indexing="ij")
+            self.query_pos = nn.Parameter(torch.stack([xx, yy], -1).reshape(-1, 2)[:num_queries].clone())
+            self.log_sigma = nn.Parameter(torch.tensor(math.log(2.0 / g)))
         self.layers = nn.ModuleList()
         for _ in range(depth):
             self.layers.append(
@@ -33,34 +95,86 @@ class PerceiverResampler(nn.Module):
             )
         self.norm = nn.LayerNorm(dim)
 
+    def token_positions(self) -> torch.Tensor | None:
+        """(K, 2) image positions of the resampled tokens (None unless spatial)."""
+        return self.query_pos if self.spatial else None
+
     def forward(self, media: torch.Tensor, media_mask: torch.Tensor | None = None) -> torch.Tensor:
         """media (B, M, media_dim), optional mask (B, M) True = keep → (B, K, dim)."""
-        B = media.shape[0]
+        B, M = media.shape[:2]
         media = self.media_proj(media)  # (B, M, D)
         lat = self.queries.expand(B, -1, -1)  # (B, K, D)
+        bias = None
+        if self.spatial:
+            pos, is_patch = (t.to(media.device) for t in prompt_grid(M))
+            media = media + self.pos_embed(pos).to(media.dtype) * is_patch[:, None].to(media.dtype)
+            lat = lat + self.pos_embed(self.query_pos)
+            prior = -_sq_dist(self.query_pos, pos) / (2 * self.log_sigma.exp() ** 2)  # (K, M)
+            prior = prior.masked_fill(~is_patch[None], 0.0)
+            bias = torch.cat([prior, prior.new_zeros(prior.shape[0], prior.shape[0])], 1)[None, None].to(media.dtype)
         for layer in self.layers:
             q = layer["norm_q"](lat)
             kv = torch.cat([layer["norm_media"](media), q], dim=1)  # Flamingo: keys from media ⊕ latents
             key_mask = None
             if media_mask is not None:
                 key_mask = torch.cat([media_mask, torch.ones(B, lat.shape[1], dtype=torch.bool, device=lat.device)], 1)
-            lat = lat + layer["attn"](q, kv, key_mask=key_mask)
+            lat = lat + layer["attn"](q, kv, bias=bias, key_mask=key_mask)
             lat = lat + layer["ff"](lat)
         return self.norm(lat)
 
 
-class GatedAdapter(nn.Module):
-    """``H + tanh(α)·CrossAttn(H, Z, Z)`` then ``+ tanh(β)·FFN(·)``, α = β = 0 at init."""
+class SpatialQuery(nn.Module):
+    """Position terms of a spatial cross-attention query (see the module docstring).
 
-    def __init__(self, *, dim: int, context_dim: int | None = None, heads: int = 4, ff_mult: int = 2) -> None:
+    ``embed(pos)`` (B, n, dim) is added to the normalized query; ``bias(pos, token_pos)`` (B, H, n, K) is the
+    per-head locality prior, zero for points hidden in the prompt view.
+    """
+
+    def __init__(self, *, dim: int, heads: int, pos_freqs: int = 4, tau_range: tuple[float, float] = (0.1, 1.0)):
+        super().__init__()
+        self.embed = FourierEmbed(in_dim=POS_DIM, dim=dim, num_freqs=pos_freqs)
+        lo, hi = math.log(tau_range[0]), math.log(tau_range[1])
+        self.log_tau = nn.Parameter(torch.linspace(lo, hi, heads) if heads > 1 else torch.tensor([lo]))
+
+    def bias(self, pos: torch.Tensor, token_pos: torch.Tensor) -> torch.Tensor:
+        d2 = _sq_dist(pos[..., :2], token_pos.to(pos.dtype))  # (B, n, K)
+        tau2 = (2 * self.log_tau.exp() ** 2).to(pos.dtype)
+        return -(d2[:, None] / tau2[None, :, None, None]) * pos[:, None, :, 2:3]  # (B, H, n, K)
+
+
+class GatedAdapter(nn.Module):
+    """``H + tanh(α)·CrossAttn(H, Z, Z)`` then ``+ tanh(β)·FFN(·)``, α = β = 0 at init.
+
+    With ``spatial=True`` the query also carries its position in the prompt view (module docstring).
+    """
+
+    def __init__(
+        self, *, dim: int, context_dim: int | None = None, heads: int = 4, ff_mult: int = 2, spatial: bool = False,
+        pos_freqs: int = 4,
+    ) -> None:  # fmt: skip
         super().__init__()
         self.norm = nn.LayerNorm(dim)
         self.attn = Attention(dim=dim, heads=heads, context_dim=context_dim)
         self.ff = FeedForward(dim=dim, mult=ff_mult)
         self.alpha = nn.Parameter(torch.zeros(1))
         self.beta = nn.Parameter(torch.zeros(1))
+        self.spatial = SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs) if spatial else None
 
-    def forward(self, h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """h (B, N, dim) hidden states, z (B, K, context_dim) prompt tokens → (B, N, dim)."""
-        h = h + self.alpha.tanh() * self.attn(self.norm(h), z)
+    def forward(
+        self,
+        h: torch.Tensor,
+        z: torch.Tensor,
+        pos: torch.Tensor | None = None,
+        token_pos: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """h (B, N, dim) hidden states, z (B, K, context_dim) prompt tokens → (B, N, dim).
+
+        ``pos`` (B, N, 3) ``(u, v, visible)`` of the queries and ``token_pos`` (K, 2) of the tokens are used
+        by a spatial adapter when both are given (otherwise it attends by content alone).
+        """
+        q, bias = self.norm(h), None
+        if self.spatial is not None and pos is not None and token_pos is not None:
+            q = q + self.spatial.embed(pos.to(h.dtype))
+            bias = self.spatial.bias(pos.to(h.dtype), token_pos)
+        h = h + self.alpha.tanh() * self.attn(q, z, bias=bias)
         return h + self.beta.tanh() * self.ff(h)

@@ -83,20 +83,26 @@ class Injection:
     """Callables applied at the backbone's injection points; None = identity.
 
     ``pre_point`` / ``pre_joint`` act on the stream outputs before JPCA, ``post_point`` /
-    ``post_joint`` on the JPCA outputs before matching (all (B, n, D) → (B, n, D)). ``gamma``
-    maps the final point features (B, n, D) to a positive per-point multiplier of γ (B, n).
-    Every callable must act on each point independently, so that chunking stays exact.
+    ``post_joint`` on the JPCA outputs before matching (all ``(x (B, n, D), pos) → (B, n, D)``).
+    ``gamma`` maps the final point features ``(h (B, n, D), pos)`` to a positive per-point multiplier
+    of γ (B, n). ``pos`` is the (B, n, 3) prompt-view position ``(u, v, visible)`` of those same rows
+    (sliced with them when chunking), or None when the caller gave none. Every callable must act on
+    each point independently, so that chunking stays exact.
     """
 
-    pre_point: Callable[[torch.Tensor], torch.Tensor] | None = None
-    pre_joint: Callable[[torch.Tensor], torch.Tensor] | None = None
-    post_point: Callable[[torch.Tensor], torch.Tensor] | None = None
-    post_joint: Callable[[torch.Tensor], torch.Tensor] | None = None
-    gamma: Callable[[torch.Tensor], torch.Tensor] | None = None
+    pre_point: Callable[..., torch.Tensor] | None = None
+    pre_joint: Callable[..., torch.Tensor] | None = None
+    post_point: Callable[..., torch.Tensor] | None = None
+    post_joint: Callable[..., torch.Tensor] | None = None
+    gamma: Callable[..., torch.Tensor] | None = None
 
 
-def _apply(fn: Callable[[torch.Tensor], torch.Tensor] | None, x: torch.Tensor) -> torch.Tensor:
-    return x if fn is None else fn(x)
+def _apply(fn: Callable[..., torch.Tensor] | None, x: torch.Tensor, pos: torch.Tensor | None) -> torch.Tensor:
+    return x if fn is None else fn(x, pos)
+
+
+def _rows(pos: torch.Tensor | None, sl: slice) -> torch.Tensor | None:
+    return None if pos is None else pos[:, sl]
 
 
 def _chunks(n: int, chunk: int | None) -> Iterator[slice]:
@@ -294,6 +300,9 @@ class SkinningBackbone(nn.Module):
         inject: Injection | None = None,
         chunk: int | None = None,
         log: bool = False,
+        point_pos: torch.Tensor | None = None,
+        ctx_pos: torch.Tensor | None = None,
+        joint_pos: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Injection → JPCA → injection → cosine head, chunked over points.
 
@@ -305,19 +314,23 @@ class SkinningBackbone(nn.Module):
             inject: adapter callables at the injection points (None = plain backbone).
             chunk: points per chunk for both the context pass and the query pass (None = one chunk).
             log: return log-weights (for the KL loss) instead of weights.
+            point_pos, ctx_pos, joint_pos: (B, n, 3) prompt-view positions of the query points, the
+                context points (None with ``f_ctx=None``: the query points') and the joints, handed
+                to the injection callables (the backbone itself ignores them).
 
         Returns:
             (B, N, J) weights (rows sum to 1 over real joints; 0 at padding), or their logs.
         """
         inj = inject or Injection()
-        f_ctx = f_p if f_ctx is None else f_ctx
-        f_j = _apply(inj.pre_joint, f_j)
+        if f_ctx is None:
+            f_ctx, ctx_pos = f_p, point_pos
+        f_j = _apply(inj.pre_joint, f_j, joint_pos)
         joint_states: list[torch.Tensor] = []
 
         def ctx_chunks(upto: int) -> Iterator[torch.Tensor]:
             # points at JPCA stage `upto`: pre-injection then the earlier point→joint steps
             for sl in _chunks(f_ctx.shape[1], chunk):
-                h = _apply(inj.pre_point, f_ctx[:, sl])
+                h = _apply(inj.pre_point, f_ctx[:, sl], _rows(ctx_pos, sl))
                 for k in range(upto):
                     h = self.jpca[k].points_from_joints(h, joint_states[k], mask)
                 yield h
@@ -325,17 +338,18 @@ class SkinningBackbone(nn.Module):
         for k, layer in enumerate(self.jpca):
             f_j = layer.joints_from_points(f_j, ctx_chunks(k))
             joint_states.append(f_j)
-        f_j = F.normalize(_apply(inj.post_joint, f_j), dim=-1)  # (B, J, D)
+        f_j = F.normalize(_apply(inj.post_joint, f_j, joint_pos), dim=-1)  # (B, J, D)
 
         outs = []
         neg = torch.finfo(f_p.dtype).min
         for sl in _chunks(f_p.shape[1], chunk):
-            h = _apply(inj.pre_point, f_p[:, sl])
+            pos = _rows(point_pos, sl)
+            h = _apply(inj.pre_point, f_p[:, sl], pos)
             for k, layer in enumerate(self.jpca):
                 h = layer.points_from_joints(h, joint_states[k], mask)
-            h = _apply(inj.post_point, h)
+            h = _apply(inj.post_point, h, pos)
             cos = F.normalize(h, dim=-1) @ f_j.transpose(1, 2)  # (B, n, J)
-            gamma = self.gamma if inj.gamma is None else self.gamma * inj.gamma(h)[..., None]
+            gamma = self.gamma if inj.gamma is None else self.gamma * inj.gamma(h, pos)[..., None]
             logits = (gamma * cos).masked_fill(~mask[:, None, :], neg)
             outs.append(logits.log_softmax(-1) if log else logits.softmax(-1))
         out = torch.cat(outs, dim=1)
@@ -355,6 +369,9 @@ class SkinningBackbone(nn.Module):
         inject: Injection | None = None,
         chunk: int | None = None,
         log: bool = False,
+        point_pos: torch.Tensor | None = None,
+        context_pos: torch.Tensor | None = None,
+        joint_pos: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Skinning weights for query points.
 
@@ -366,6 +383,7 @@ class SkinningBackbone(nn.Module):
             inject: adapter callables (None = plain backbone).
             chunk: points per chunk (None = one chunk).
             log: return log-weights.
+            point_pos, context_pos, joint_pos: prompt-view positions for the injection (see `match`).
 
         Returns:
             (B, N, J) weights or log-weights.
@@ -373,7 +391,10 @@ class SkinningBackbone(nn.Module):
         f_p = self.point_stream(points, latents, chunk=chunk)
         f_ctx = None if context is None else self.point_stream(context, latents, chunk=chunk)
         f_j = self.joint_stream(joints, hops, mask, latents)
-        return self.match(f_p, f_j, mask, f_ctx=f_ctx, inject=inject, chunk=chunk, log=log)
+        return self.match(
+            f_p, f_j, mask, f_ctx=f_ctx, inject=inject, chunk=chunk, log=log, point_pos=point_pos,
+            ctx_pos=context_pos, joint_pos=joint_pos,
+        )  # fmt: skip
 
 
 def kl_loss(
@@ -385,7 +406,7 @@ def kl_loss(
         log_w: (B, N, J) predicted log-weights (-inf allowed at padded joints).
         q: (B, N, J) target weights, rows summing to 1 over real joints, 0 at padding.
         mask: (B, J) bool joint mask.
-        point_mask: optional (B, N) bool, True = real point.
+        point_mask: optional (B, N) bool, True = real point (or float per-point weights: a weighted mean).
 
     Returns:
         Scalar loss.

@@ -8,6 +8,15 @@ through a small head whose multiplier is exactly 1 at init). With ``prompt_token
 is exactly the backbone's; fresh adapters (zero gates) give the same output as well.
 
 `E_vis` is not part of this module: it takes the visual tokens ``E_vis(I_skin)`` (B, M, vis_dim).
+
+**Deviation from the paper (``spatial=True``, issue #6).** The prompt is a painting over one view, and
+the paper's adapters have no way to tell which part of it belongs to the point or joint that reads it.
+With ``spatial`` the resampler keeps track of image positions, and every adapter query (and the explicit
+γ head) gets its own position in the prompt view, ``(u, v, visible)`` from `prompt_positions` (points:
+vertex projections, visible when the vertex is a corner of a face seen in some pixel; joints: their
+projections with the interior depth rule of `View.project`); see `viprig.models.adapters`. The adapters
+are still zero-gated (identity at init) and still the only trainable part besides ``R_skin``. Configs
+written before this field existed load with ``spatial=False``, the paper's global version.
 """
 
 from __future__ import annotations
@@ -18,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .adapters import GatedAdapter, PerceiverResampler
+from .adapters import GatedAdapter, PerceiverResampler, SpatialQuery
 from .layers import Attention
 from .skinning_backbone import Injection, SkinningBackbone, SkinningBackboneConfig, joint_hops, joint_inputs
 
@@ -47,6 +56,9 @@ class SkinningPredictorConfig:
         heads: heads of the resampler and adapters.
         adapter_ff_mult: FFN expansion inside each adapter.
         gamma_hidden: hidden width of the explicit variant's γ head.
+        spatial: give the resampler and every adapter query image positions (module docstring); False
+            is the paper's version (and what configs without this field load as).
+        pos_freqs: Fourier octaves of the position encodings (spatial only).
     """
 
     backbone: SkinningBackboneConfig = field(default_factory=SkinningBackboneConfig)
@@ -58,6 +70,8 @@ class SkinningPredictorConfig:
     heads: int = 4
     adapter_ff_mult: int = 2
     gamma_hidden: int = 64
+    spatial: bool = False
+    pos_freqs: int = 4
 
 
 class GammaHead(nn.Module):
@@ -67,17 +81,25 @@ class GammaHead(nn.Module):
     the multiplier is exactly 1 at init.
     """
 
-    def __init__(self, *, dim: int, prompt_dim: int, hidden: int, heads: int) -> None:
+    def __init__(
+        self, *, dim: int, prompt_dim: int, hidden: int, heads: int, spatial: bool = False, pos_freqs: int = 4
+    ) -> None:
         super().__init__()
         self.norm = nn.LayerNorm(dim)
         self.attn = Attention(dim=dim, heads=heads, context_dim=prompt_dim)
         self.mlp = nn.Sequential(nn.Linear(2 * dim, hidden), nn.GELU(), nn.Linear(hidden, 1))
         nn.init.zeros_(self.mlp[-1].weight)
         nn.init.zeros_(self.mlp[-1].bias)
+        self.spatial = SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs) if spatial else None
 
-    def forward(self, h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:  # (B, n, D), (B, K, P) -> (B, n)
-        hn = self.norm(h)
-        x = torch.cat([hn, self.attn(hn, z)], dim=-1)
+    def forward(
+        self, h: torch.Tensor, z: torch.Tensor, pos: torch.Tensor | None = None, token_pos: torch.Tensor | None = None
+    ) -> torch.Tensor:  # (B, n, D), (B, K, P) -> (B, n)
+        hn, bias = self.norm(h), None
+        if self.spatial is not None and pos is not None and token_pos is not None:
+            hn = hn + self.spatial.embed(pos.to(h.dtype))
+            bias = self.spatial.bias(pos.to(h.dtype), token_pos)
+        x = torch.cat([hn, self.attn(hn, z, bias=bias)], dim=-1)
         return self.mlp(x).squeeze(-1).clamp(-LOG_GAMMA_LIMIT, LOG_GAMMA_LIMIT).exp()
 
 
@@ -101,16 +123,30 @@ class SkinningPredictor(nn.Module):
         self.backbone = SkinningBackbone(cfg.backbone)
         self.resampler = PerceiverResampler(
             dim=cfg.prompt_dim, media_dim=cfg.vis_dim, num_queries=cfg.num_queries, depth=cfg.resampler_depth,
-            heads=cfg.heads,
+            heads=cfg.heads, spatial=cfg.spatial, pos_freqs=cfg.pos_freqs,
         )  # fmt: skip
         self.adapters = nn.ModuleDict(
             {
-                name: GatedAdapter(dim=d, context_dim=cfg.prompt_dim, heads=cfg.heads, ff_mult=cfg.adapter_ff_mult)
+                name: GatedAdapter(
+                    dim=d,
+                    context_dim=cfg.prompt_dim,
+                    heads=cfg.heads,
+                    ff_mult=cfg.adapter_ff_mult,
+                    spatial=cfg.spatial,
+                    pos_freqs=cfg.pos_freqs,
+                )  # fmt: skip
                 for name in _VARIANT_ADAPTERS[cfg.variant]
             }
         )
         self.gamma_head = (
-            GammaHead(dim=d, prompt_dim=cfg.prompt_dim, hidden=cfg.gamma_hidden, heads=cfg.heads)
+            GammaHead(
+                dim=d,
+                prompt_dim=cfg.prompt_dim,
+                hidden=cfg.gamma_hidden,
+                heads=cfg.heads,
+                spatial=cfg.spatial,
+                pos_freqs=cfg.pos_freqs,
+            )  # fmt: skip
             if cfg.variant == "explicit"
             else None
         )
@@ -135,8 +171,9 @@ class SkinningPredictor(nn.Module):
         if prompt_tokens is None:
             return None
         z = self.resampler(prompt_tokens)  # (B, K, prompt_dim)
-        fns = {name: (lambda h, a=a: a(h, z)) for name, a in self.adapters.items()}
-        gamma = None if self.gamma_head is None else (lambda h: self.gamma_head(h, z))
+        zp = self.resampler.token_positions()  # (K, 2) or None
+        fns = {name: (lambda h, pos, a=a: a(h, z, pos, zp)) for name, a in self.adapters.items()}
+        gamma = None if self.gamma_head is None else (lambda h, pos: self.gamma_head(h, z, pos, zp))
         return Injection(gamma=gamma, **fns)
 
     def match(
@@ -149,11 +186,15 @@ class SkinningPredictor(nn.Module):
         f_ctx: torch.Tensor | None = None,
         chunk: int | None = None,
         log: bool = False,
+        point_pos: torch.Tensor | None = None,
+        ctx_pos: torch.Tensor | None = None,
+        joint_pos: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """From cached stream features (the adapter-training path); see `SkinningBackbone.match`."""
         return self.backbone.match(
-            f_p, f_j, mask, f_ctx=f_ctx, inject=self.injection(prompt_tokens), chunk=chunk, log=log
-        )
+            f_p, f_j, mask, f_ctx=f_ctx, inject=self.injection(prompt_tokens), chunk=chunk, log=log,
+            point_pos=point_pos, ctx_pos=ctx_pos, joint_pos=joint_pos,
+        )  # fmt: skip
 
     def forward(
         self,
@@ -167,6 +208,9 @@ class SkinningPredictor(nn.Module):
         context: torch.Tensor | None = None,
         chunk: int | None = None,
         log: bool = False,
+        point_pos: torch.Tensor | None = None,
+        context_pos: torch.Tensor | None = None,
+        joint_pos: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Skinning weights, conditioned on the rigidity prompt when given.
 
@@ -176,13 +220,16 @@ class SkinningPredictor(nn.Module):
             prompt_tokens: (B, M, vis_dim) `E_vis` tokens, or None for the plain backbone.
             context: (B, Nc, 6) points the joints attend to (None = the query points).
             chunk: points per chunk; log: return log-weights.
+            point_pos, context_pos, joint_pos: (B, n, 3) ``(u, v, visible)`` of the points, context points
+                and joints in the prompt view (`prompt_positions`); used by a ``spatial`` model, which
+                falls back to content-only attention without them.
 
         Returns:
             (B, N, J) weights (or log-weights).
         """
         return self.backbone(
             points, joints, hops, mask, latents, context=context, inject=self.injection(prompt_tokens), chunk=chunk,
-            log=log,
+            log=log, point_pos=point_pos, context_pos=context_pos, joint_pos=joint_pos,
         )  # fmt: skip
 
 
@@ -205,6 +252,7 @@ def predict_weights(
     *,
     max_context: int = 8192,
     prune: float = 0.0,
+    positions: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Per-vertex skinning weights of one mesh, in bounded memory.
 
@@ -219,6 +267,8 @@ def predict_weights(
             (seeded, evenly drawn) subsample of that many vertices, so joint features do not depend
             on vertex density or count.
         prune: zero entries below ``prune · rowmax`` and renormalize (0 = raw softmax).
+        positions: ``(vertex_pos (V, 3), joint_pos (J, 3))`` from `prompt_positions` for the view the
+            prompt was drawn in (a ``spatial`` model needs them to tell which paint is whose).
 
     Returns:
         (V, J) float32 weights, rows summing to 1.
@@ -231,14 +281,24 @@ def predict_weights(
     lat = shape_latents if shape_latents.dim() == 3 else shape_latents[None]
     lat = lat.to(dev, dt)
     joints, hops, mask = skeleton_tensors(skeleton, dev)
-    ctx = None
+    ctx = ctx_pos = p_pos = j_pos = None
+    if positions is not None:
+        p_pos = torch.as_tensor(np.asarray(positions[0], np.float32))[None].to(dev, dt)
+        j_pos = torch.as_tensor(np.asarray(positions[1], np.float32))[None].to(dev, dt)
+        if p_pos.shape[1] != pts.shape[1] or j_pos.shape[1] != joints.shape[1]:
+            raise ValueError(f"positions cover {p_pos.shape[1]} vertices and {j_pos.shape[1]} joints; expected "
+                             f"{pts.shape[1]} and {joints.shape[1]}")  # fmt: skip
     V = pts.shape[1]
     if V > max_context:
-        idx = np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))
-        ctx = pts[:, torch.from_numpy(idx).to(dev)]
+        idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))).to(dev)
+        ctx = pts[:, idx]
+        ctx_pos = None if p_pos is None else p_pos[:, idx]
     if isinstance(model, SkinningPredictor):
         pt = None if prompt_tokens is None else (prompt_tokens if prompt_tokens.dim() == 3 else prompt_tokens[None])
-        w = model(pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context=ctx, chunk=chunk)
+        w = model(
+            pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context=ctx, chunk=chunk,
+            point_pos=p_pos, context_pos=ctx_pos, joint_pos=j_pos,
+        )  # fmt: skip
     else:
         w = model(pts, joints.to(dt), hops, mask, lat, context=ctx, chunk=chunk)
     w = w[0].float().cpu().numpy()
@@ -246,3 +306,36 @@ def predict_weights(
         w = np.where(w >= prune * w.max(1, keepdims=True), w, 0.0)
         w = w / w.sum(1, keepdims=True)
     return w.astype(np.float32)
+
+
+def prompt_positions(mesh, skeleton, view, buffers=None) -> tuple[np.ndarray, np.ndarray]:
+    """Where each vertex and joint sits in the prompt view: ``(u, v, visible)`` rows for a ``spatial`` model.
+
+    ``u, v`` are the projected pixel coordinates scaled to [-1, 1] (x right, y down, the image's
+    row-major order). A vertex is visible when it is a corner of a face that covers some pixel (the
+    vertices a rigidity painting can reach, as in `viprig.prompts.lift_rigidity`); a joint by the
+    interior depth rule of `View.project`.
+
+    Args:
+        mesh: the trimesh; skeleton: a `viprig.Skeleton` (or None for no joints); view: the `View`.
+        buffers: `render_buffers(mesh, view)` when the caller has them (only depth and face ids are read).
+
+    Returns:
+        ``(vertex_pos (V, 3), joint_pos (J, 3))`` float32.
+    """
+    from ..render import render_buffers
+
+    if buffers is None:
+        buffers = render_buffers(mesh, view, color=False)
+    verts = np.asarray(mesh.vertices, np.float64)
+    uv, _ = view._project_raw(verts)
+    seen = np.zeros(len(verts), bool)
+    fid = buffers.face_id
+    faces = np.unique(fid[fid >= 0])
+    seen[np.asarray(mesh.faces)[faces].ravel()] = True
+    vpos = np.concatenate([uv / view.size * 2 - 1, seen[:, None]], 1).astype(np.float32)
+    if skeleton is None:
+        return vpos, np.zeros((0, 3), np.float32)
+    juv, _, jvis = view.project(np.asarray(skeleton.joints, np.float64), buffers)
+    jpos = np.concatenate([juv / view.size * 2 - 1, jvis[:, None]], 1).astype(np.float32)
+    return vpos, jpos

@@ -9,7 +9,13 @@
   variant's adapters (or the explicit γ head) train. The prompt of each example is the rigidity prompt
   of its own ground-truth weights, so it reveals the hidden rigidity style. The frozen outputs (point and
   joint stream features of a fixed vertex subset per sample, and the `E_vis` tokens) are computed once
-  and cached in ``out/features.pt`` (point features stored as float16 to halve the cache).
+  and cached in ``out/features.pt`` (point features stored as float16 to halve the cache), together with
+  each point's and joint's position in the prompt view (`prompt_positions`, for ``spatial`` models).
+- **Local repaints (beyond the paper, issue #6):** besides the ``prompts_per_sample`` perturbed GT prompts,
+  each sample gets ``repaints_per_sample`` prompts in which one random region of the visible surface is
+  repainted rigid; the target of those examples is the GT with the region's rows made one-hot (their
+  strongest joint), everything else unchanged. This is what a user's "make this rigid" edit asks for, and
+  it teaches the adapters that a local edit has a local effect.
 
 Each example is ``num_points`` vertices of one sample (a seeded subset per example, drawn with
 replacement when the mesh has fewer), so all examples of a batch have the same point count; joints are
@@ -33,9 +39,16 @@ from ..models.skinning_backbone import SkinningBackbone, SkinningBackboneConfig,
 from ..models.skinning_predictor import SkinningPredictor, SkinningPredictorConfig
 from ..models.visual_encoder import VisualEncoder
 from .loop import Dist, TrainConfig, barrier, fit, init_distributed, job_config, seed_everything_for_job
-from .skeleton import _card, image_tensor
+from .rigidity_prompts import (
+    default_rigidity_prompt,  # noqa: F401  (notebook 05 imports it from here)
+    default_rigidity_prompts,
+    default_view,
+    sharpen_rows,
+)
+from .skeleton import _card
 
-PromptFn = Callable[[object, list[int]], torch.Tensor]  # (sample, seeds) -> (P, 3, H, W) float in [0, 1]
+# (sample, view, seeds, repaint_seeds) -> (images (P + R, 3, H, W) in [0, 1], repainted regions (R, V) bool)
+PromptFn = Callable[[object, object, list[int], list[int]], tuple[torch.Tensor, np.ndarray]]
 _SEED_MIX = 1_000_003
 
 
@@ -82,10 +95,16 @@ class SkinningAdaptersJob:
         max_samples: use only the first n samples (0: all).
         num_points: query vertices cached per sample (one fixed seeded subset).
         prompts_per_sample: perturbed rigidity prompts cached per sample (same weights, different noise).
+        repaints_per_sample: prompts per sample with one random region repainted rigid (module docstring).
+        points_per_step: cached points each example uses in a step (a seeded subset per batch; 0 = all),
+            to halve the cost of a step without shrinking the cache.
+        repaint_weight: loss weight of a repainted point relative to the others (the regions are small).
     """
 
-    model: SkinningPredictorConfig = field(default_factory=SkinningPredictorConfig)
-    train: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))
+    model: SkinningPredictorConfig = field(
+        default_factory=lambda: SkinningPredictorConfig(spatial=True, num_queries=64)
+    )
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(lr=2e-3))
     backbone: str = "assets/checkpoints/skinning-backbone"
     visual: str = "assets/checkpoints/visual-encoder"
     data: str = "data/synthrig"
@@ -94,6 +113,9 @@ class SkinningAdaptersJob:
     max_samples: int = 0
     num_points: int = 2048
     prompts_per_sample: int = 2
+    repaints_per_sample: int = 2
+    points_per_step: int = 1024
+    repaint_weight: float = 4.0
 
 
 # --------------------------------------------------------------------------------------------- data
@@ -275,15 +297,6 @@ def train_backbone(job: SkinningBackboneJob, samples: Sequence, *, resume: bool 
 # ---------------------------------------------------------------------------------------- adapters
 
 
-def default_rigidity_prompt(sample, seeds: list[int]) -> torch.Tensor:
-    """The training prompts: the sample's own GT rigidity map over its selected view, one per perturbation seed."""
-    from ..prompts import rigidity_prompt
-    from ..view import select_view
-
-    view, _ = select_view(sample.mesh, sample.skeleton)
-    return torch.stack([image_tensor(rigidity_prompt(sample.mesh, sample.weights, view, perturb=s)) for s in seeds])
-
-
 class AdapterLoss(nn.Module):
     """KL of the prompted predictor from cached stream features; the module DDP wraps."""
 
@@ -298,8 +311,12 @@ class AdapterLoss(nn.Module):
         mask: torch.Tensor,  # (B, J)
         target: torch.Tensor,  # (B, N, J)
         prompt: torch.Tensor,  # (B, M, C) cached E_vis tokens
+        point_pos: torch.Tensor | None = None,  # (B, N, 3) (u, v, visible) in the prompt view
+        joint_pos: torch.Tensor | None = None,  # (B, J, 3)
+        point_weight: torch.Tensor | None = None,  # (B, N) loss weight of each point
     ) -> torch.Tensor:
-        return kl_loss(self.predictor.match(f_p, f_j, mask, prompt, log=True), target, mask)
+        log_w = self.predictor.match(f_p, f_j, mask, prompt, log=True, point_pos=point_pos, joint_pos=joint_pos)
+        return kl_loss(log_w, target, mask, point_weight)
 
 
 def build_predictor(job: SkinningAdaptersJob, backbone: SkinningBackbone) -> SkinningPredictor:
@@ -311,6 +328,17 @@ def build_predictor(job: SkinningAdaptersJob, backbone: SkinningBackbone) -> Ski
     return pred
 
 
+def _legacy(prompt_fn: Callable) -> bool:
+    """True for an old-style ``(sample, seeds) -> images`` prompt function."""
+    import inspect
+
+    try:
+        params = inspect.signature(prompt_fn).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return sum(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in params) == 2
+
+
 @torch.no_grad()
 def adapter_features(
     samples: Sequence,
@@ -320,15 +348,21 @@ def adapter_features(
     num_points: int,
     prompts_per_sample: int,
     seed: int,
-    prompt_fn: PromptFn = default_rigidity_prompt,
+    repaints_per_sample: int = 0,
+    prompt_fn: PromptFn = default_rigidity_prompts,
+    view_fn: Callable[[object], object] = default_view,
 ) -> dict:
-    """Frozen outputs computed once per sample: point/joint features, targets and E_vis tokens.
+    """Frozen outputs computed once per sample: point/joint features, targets, positions and E_vis tokens.
 
     Returns:
-        ``{"f_p": [(N, D) float16], "f_j": [(J, D)], "target": [(N, J)], "prompts": (S, P, M, C)}``.
+        ``{"f_p": [(N, D) float16], "f_j": [(J, D)], "target": [(N, J)], "point_pos": [(N, 3)],
+        "joint_pos": [(J, 3)], "regions": [(R, N) bool], "prompts": (S, P + R, M, C)}``.
     """
+    from ..models.skinning_predictor import prompt_positions
+
     ex = SkinExamples(samples, num_points, 1, seed)
-    out = {"f_p": [], "f_j": [], "target": [], "prompts": []}
+    out = {k: [] for k in ("f_p", "f_j", "target", "point_pos", "joint_pos", "regions", "prompts")}
+    P, R = prompts_per_sample, repaints_per_sample
     for i, s in enumerate(samples):
         _, verts = ex.vertex_subset(i)
         jb = ex.joint_batch([i])
@@ -338,8 +372,21 @@ def adapter_features(
         out["f_p"].append(backbone.point_stream(pts, lat)[0].half())
         out["f_j"].append(backbone.joint_stream(jb["joints"], jb["hops"], jb["mask"], lat)[0])
         out["target"].append(torch.from_numpy(ex.target(i, verts, len(ex.joints[i]))))
-        seeds = [seed * _SEED_MIX + i * prompts_per_sample + k for k in range(prompts_per_sample)]
-        out["prompts"].append(visual.encode(prompt_fn(s, seeds)))  # (P, M, C)
+        view = view_fn(s)
+        vpos, jpos = prompt_positions(s.mesh, s.skeleton, view)
+        out["point_pos"].append(torch.from_numpy(vpos[verts]))
+        out["joint_pos"].append(torch.from_numpy(jpos))
+        base = seed * _SEED_MIX + i * (P + R)
+        seeds, repaint_seeds = [base + k for k in range(P)], [base + P + k for k in range(R)]
+        if _legacy(prompt_fn):  # (sample, seeds) -> GT prompts only; the repaints come from the default
+            rep, regions = default_rigidity_prompts(s, view, [], repaint_seeds) if R else (None, None)
+            images = prompt_fn(s, seeds)
+            images = images if rep is None else torch.cat([images, rep.to(images.dtype)])
+        else:
+            images, regions = prompt_fn(s, view, seeds, repaint_seeds)
+        regions = np.zeros((R, len(ex.points[i])), bool) if regions is None else np.asarray(regions, bool)
+        out["regions"].append(torch.from_numpy(regions.reshape(R, len(ex.points[i]))[:, verts]))
+        out["prompts"].append(visual.encode(images))  # (P + R, M, C)
     out["prompts"] = torch.stack(out["prompts"])
     return out
 
@@ -350,7 +397,8 @@ def train_adapters(
     *,
     resume: bool = False,
     d: Dist | None = None,
-    prompt_fn: PromptFn = default_rigidity_prompt,
+    prompt_fn: PromptFn = default_rigidity_prompts,
+    view_fn: Callable[[object], object] = default_view,
 ) -> dict:
     """Train `R_skin` + adapters on a frozen backbone and save the whole predictor to ``job.out``.
 
@@ -359,7 +407,11 @@ def train_adapters(
         samples: see `SkinExamples`.
         resume: continue from ``job.out/checkpoint.pt`` (features are re-read from ``features.pt``).
         d: distributed context (default: from the environment).
-        prompt_fn: ``(sample, seeds) -> (P, 3, H, W)`` prompt images; the default renders GT rigidity maps.
+        prompt_fn: ``(sample, view, seeds, repaint_seeds) -> (images, regions)`` (see `PromptFn`); the
+            default renders GT rigidity maps and local rigid repaints (`default_rigidity_prompts`). An
+            old-style ``(sample, seeds) -> images`` function is accepted too: it makes the GT prompts and
+            `default_rigidity_prompts` the repaints.
+        view_fn: ``sample -> View`` the prompts are drawn in (default: `default_view`).
 
     Returns:
         The training summary of `fit` plus ``num_examples``.
@@ -373,39 +425,60 @@ def train_adapters(
         raise ValueError(f"model.vis_dim={pred.config.vis_dim} but the visual encoder's width is {visual.dim}")
     cache = Path(job.out) / "features.pt"
     stamp = {"backbone": str(job.backbone), "visual": str(job.visual), "data": str(job.data), "n": len(samples),
-             "seed": job.train.seed, "prompts": job.prompts_per_sample, "points": job.num_points}  # fmt: skip
+             "seed": job.train.seed, "prompts": job.prompts_per_sample, "points": job.num_points,
+             "repaints": job.repaints_per_sample, "format": 2}  # fmt: skip
     if d.main:
         cached = torch.load(cache, weights_only=False) if cache.is_file() else None
         if cached is None or cached["stamp"] != stamp:
             feats = adapter_features(
                 samples, backbone, visual, num_points=job.num_points, prompts_per_sample=job.prompts_per_sample,
-                seed=job.train.seed, prompt_fn=prompt_fn,
+                seed=job.train.seed, repaints_per_sample=job.repaints_per_sample, prompt_fn=prompt_fn, view_fn=view_fn,
             )  # fmt: skip
             cache.parent.mkdir(parents=True, exist_ok=True)
             torch.save({"stamp": stamp, **feats}, cache)
     barrier(d)
     feats = torch.load(cache, weights_only=False)
-    P = job.prompts_per_sample
+    P, R = job.prompts_per_sample, job.repaints_per_sample
+    spatial = pred.config.spatial
+
+    N = job.num_points
+    n_step = job.points_per_step if 0 < job.points_per_step < N else N
 
     def make_batch(idx: list[int]) -> dict[str, torch.Tensor]:
-        sids = [i // P for i in idx]  # example = (sample, prompt perturbation)
+        picks = [divmod(i, P + R) for i in idx]  # example = (sample, GT prompt perturbation or repaint)
+        sids = [s for s, _ in picks]
+        sel = torch.from_numpy(np.sort(np.random.default_rng([job.train.seed, *idx]).permutation(N)[:n_step]))
         J = max(len(feats["f_j"][s]) for s in sids)
         B, D = len(sids), feats["f_j"][0].shape[1]
         f_j = torch.zeros(B, J, D)
         mask = torch.zeros(B, J, dtype=torch.bool)
-        target = torch.zeros(B, job.num_points, J)
-        for b, s in enumerate(sids):
+        target = torch.zeros(B, n_step, J)
+        joint_pos = torch.zeros(B, J, 3)
+        weight = torch.ones(B, n_step)
+        for b, (s, k) in enumerate(picks):
             n = len(feats["f_j"][s])
-            f_j[b, :n], mask[b, :n], target[b, :, :n] = feats["f_j"][s], True, feats["target"][s]
-        return {
-            "f_p": torch.stack([feats["f_p"][s] for s in sids]).float(),
+            q = feats["target"][s][sel]
+            if k >= P:
+                region = feats["regions"][s][k - P][sel]
+                q = sharpen_rows(q, region)
+                weight[b, region] = job.repaint_weight
+            f_j[b, :n], mask[b, :n], target[b, :, :n] = feats["f_j"][s], True, q
+            joint_pos[b, :n] = feats["joint_pos"][s]
+        batch = {
+            "f_p": torch.stack([feats["f_p"][s][sel] for s in sids]).float(),
             "f_j": f_j,
             "mask": mask,
             "target": target,
-            "prompt": feats["prompts"][sids, [i % P for i in idx]],
+            "prompt": feats["prompts"][sids, [k for _, k in picks]],
         }
+        if spatial:
+            batch["point_pos"] = torch.stack([feats["point_pos"][s][sel] for s in sids])
+            batch["joint_pos"] = joint_pos
+        if job.repaint_weight != 1.0:
+            batch["point_weight"] = weight
+        return batch
 
-    n = len(samples) * P
+    n = len(samples) * (P + R)
     summary = fit(
         AdapterLoss(pred), pred.trainable_parameters(), make_batch, n, job.train, job.out, d=d, resume=resume,
         job=config_to_dict(job),
