@@ -10,6 +10,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -127,7 +128,7 @@ def _throughputs() -> list[list]:
     from types import SimpleNamespace
 
     from ..prompts import rigidity_prompt, skeleton_prompt
-    from ..prompts.dataset import prompt_pairs
+    from ..prompts.dataset import cache_prompts, prompt_pairs
     from ..render import render_buffers
     from ..synth import generate_character, split_seeds
 
@@ -161,10 +162,18 @@ def _throughputs() -> list[list]:
     for i, sample in enumerate(samples):
         prompt_pairs(sample, seed=i)
     wall_train = time.perf_counter() - t0
+    # The prompt cache training reads (`cache_prompts`), one spawned worker per core as on this machine's
+    # 2 cores: view choice, one render, a clean and a perturbed skeletal + rigidity prompt, compressed write.
+    # Spawning the workers is counted.
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        cache_prompts(tmp, tmp, workers=2, loader=lambda _: samples)
+        wall_cache = time.perf_counter() - t0
     faces = int(np.median([len(c.mesh.faces) for c in chars]))
     rate_chars = f"{len(seeds) / cpu:.1f} characters/s per core (target ≥ 5)"
     rate_images = f"{n_img / wall:.1f} images/s (target ≥ 20)"
     rate_train = f"{2 * len(samples) / wall_train:.1f} images/s"
+    rate_cache = f"{4 * len(samples) / wall_cache:.1f} images/s (target ≥ 20)"
     return [
         [f"SynthRig generation, {len(seeds)} characters (CPU time)", cpu / len(seeds), rate_chars],
         [f"prompt images at 224² (one render per view, clean, median {faces:,} faces)", wall / n_img, rate_images],
@@ -173,6 +182,12 @@ def _throughputs() -> list[list]:
             f"per sample; {len(samples)} samples)",
             wall_train / (2 * len(samples)),
             rate_train,
+        ],
+        [
+            f"prompt cache for training, 2 worker processes (`cache_prompts`: view choice, one render, 4 prompts "
+            f"per sample incl. spawn and compressed write; {len(samples)} samples)",
+            wall_cache / (4 * len(samples)),
+            rate_cache,
         ],
     ]
 
