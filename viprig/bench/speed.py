@@ -89,7 +89,7 @@ def run_speed(args) -> None:
     skel60 = Skeleton(joints60, np.arange(60) - 1)
     mesh20k = _mesh_with_vertices(20000)
     if rigger.skinning_model is not None:
-        t = _median_time(lambda: rigger.predict_skinning(mesh20k, skel60), 2)
+        t = _median_time(lambda: rigger.predict_skinning(mesh20k, skel60), 5)
         rows.append([f"skinning {len(mesh20k.vertices):,} vertices × 60 joints (no prompt)", t, "target ≤ 0.5 s"])
     t_bh = _median_time(lambda: bone_heat_weights(sphere.vertices, sphere.faces, skel60), 1)
     t_gvb = _median_time(lambda: gvb_weights(sphere.vertices, sphere.faces, skel60), 1)
@@ -114,10 +114,15 @@ def _mesh_with_vertices(n: int):
 
     from ..mesh import prepare_mesh
 
-    s = trimesh.creation.icosphere(subdivisions=6)
-    keep = np.arange(len(s.vertices)) < n
-    faces = s.faces[keep[s.faces].all(1)]
-    used = np.unique(faces)
+    s = trimesh.creation.icosphere(subdivisions=6)  # 40,962 vertices
+    k = n
+    while True:  # keeping the first k vertices drops those without a whole face: grow k until n survive
+        keep = np.arange(len(s.vertices)) < k
+        faces = s.faces[keep[s.faces].all(1)]
+        used = np.unique(faces)
+        if len(used) >= n or k >= len(s.vertices):
+            break
+        k = int(k * 1.05) + 1
     remap = -np.ones(len(s.vertices), np.int64)
     remap[used] = np.arange(len(used))
     return prepare_mesh(trimesh.Trimesh(s.vertices[used], remap[faces], process=False))
