@@ -101,7 +101,8 @@ def _free_port() -> int:
 
 
 def _files(folder: Path) -> list[Path]:
-    return [p for p in folder.rglob("*") if p.is_file()] if folder.exists() else []
+    # os.walk skips folders that vanish while it runs (the server deletes session folders as we look)
+    return [Path(root, f) for root, _, files in os.walk(folder) for f in files]
 
 
 @pytest.fixture(scope="module")
