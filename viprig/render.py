@@ -51,6 +51,12 @@ class RenderBuffers:
     face_id: np.ndarray
     back_depth: np.ndarray
 
+    def visible_vertices(self, faces: np.ndarray, num_vertices: int) -> np.ndarray:
+        """(V,) bool: the corners of every face that covers some pixel (what a painting over the view reaches)."""
+        seen = np.zeros(num_vertices, bool)
+        seen[np.asarray(faces)[np.unique(self.face_id[self.face_id >= 0])].ravel()] = True
+        return seen
+
     @property
     def mask(self) -> np.ndarray:
         """(H, W) bool foreground."""

@@ -329,10 +329,7 @@ def prompt_positions(mesh, skeleton, view, buffers=None) -> tuple[np.ndarray, np
         buffers = render_buffers(mesh, view, color=False)
     verts = np.asarray(mesh.vertices, np.float64)
     uv, _ = view._project_raw(verts)
-    seen = np.zeros(len(verts), bool)
-    fid = buffers.face_id
-    faces = np.unique(fid[fid >= 0])
-    seen[np.asarray(mesh.faces)[faces].ravel()] = True
+    seen = buffers.visible_vertices(mesh.faces, len(verts))
     vpos = np.concatenate([uv / view.size * 2 - 1, seen[:, None]], 1).astype(np.float32)
     if skeleton is None:
         return vpos, np.zeros((0, 3), np.float32)

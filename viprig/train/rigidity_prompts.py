@@ -67,9 +67,7 @@ def local_rigid_repaint(mesh, weights: np.ndarray, levels: np.ndarray, buffers, 
     their joint.
     """
     verts = np.asarray(mesh.vertices)
-    fid = buffers.face_id
-    seen = np.zeros(len(verts), bool)
-    seen[np.asarray(mesh.faces)[np.unique(fid[fid >= 0])].ravel()] = True
+    seen = buffers.visible_vertices(mesh.faces, len(verts))
     soft = seen & (levels > 0)
     if not soft.any():
         return soft
