@@ -77,9 +77,7 @@ class PerceiverResampler(nn.Module):
         if spatial:
             self.pos_embed = FourierEmbed(in_dim=2, dim=dim, num_freqs=pos_freqs)
             g = math.ceil(math.sqrt(num_queries))
-            c = (torch.arange(g, dtype=torch.float32) + 0.5) / g * 2 - 1
-            yy, xx = torch.meshgrid(c, c, indexing="ij")
-            self.query_pos = nn.Parameter(torch.stack([xx, yy], -1).reshape(-1, 2)[:num_queries].clone())
+            self.query_pos = nn.Parameter(prompt_grid(g * g)[0][:num_queries].clone())  # the patch-centre layout
             self.log_sigma = nn.Parameter(torch.tensor(math.log(2.0 / g)))
         self.layers = nn.ModuleList()
         for _ in range(depth):
@@ -136,6 +134,15 @@ class SpatialQuery(nn.Module):
         lo, hi = math.log(tau_range[0]), math.log(tau_range[1])
         self.log_tau = nn.Parameter(torch.linspace(lo, hi, heads) if heads > 1 else torch.tensor([lo]))
 
+    def query(
+        self, q: torch.Tensor, pos: torch.Tensor | None, token_pos: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The normalized query (B, n, dim) with its position added, and the attention bias (None without positions)."""
+        if pos is None or token_pos is None:
+            return q, None
+        pos = pos.to(q.dtype)
+        return q + self.embed(pos), self.bias(pos, token_pos)
+
     def bias(self, pos: torch.Tensor, token_pos: torch.Tensor) -> torch.Tensor:
         d2 = _sq_dist(pos[..., :2], token_pos.to(pos.dtype))  # (B, n, K)
         tau2 = (2 * self.log_tau.exp() ** 2).to(pos.dtype)
@@ -173,8 +180,7 @@ class GatedAdapter(nn.Module):
         by a spatial adapter when both are given (otherwise it attends by content alone).
         """
         q, bias = self.norm(h), None
-        if self.spatial is not None and pos is not None and token_pos is not None:
-            q = q + self.spatial.embed(pos.to(h.dtype))
-            bias = self.spatial.bias(pos.to(h.dtype), token_pos)
+        if self.spatial is not None:
+            q, bias = self.spatial.query(q, pos, token_pos)
         h = h + self.alpha.tanh() * self.attn(q, z, bias=bias)
         return h + self.beta.tanh() * self.ff(h)

@@ -96,9 +96,8 @@ class GammaHead(nn.Module):
         self, h: torch.Tensor, z: torch.Tensor, pos: torch.Tensor | None = None, token_pos: torch.Tensor | None = None
     ) -> torch.Tensor:  # (B, n, D), (B, K, P) -> (B, n)
         hn, bias = self.norm(h), None
-        if self.spatial is not None and pos is not None and token_pos is not None:
-            hn = hn + self.spatial.embed(pos.to(h.dtype))
-            bias = self.spatial.bias(pos.to(h.dtype), token_pos)
+        if self.spatial is not None:
+            hn, bias = self.spatial.query(hn, pos, token_pos)
         x = torch.cat([hn, self.attn(hn, z, bias=bias)], dim=-1)
         return self.mlp(x).squeeze(-1).clamp(-LOG_GAMMA_LIMIT, LOG_GAMMA_LIMIT).exp()
 
