@@ -308,7 +308,7 @@ def test_training_jobs_smoke(tmp_path):
     lat = pred.backbone.encode_shape(torch.from_numpy(np.concatenate([v, v], 1)[None, :64]))
     w = predict_weights(pred, v, v, s.skeleton, lat, vis.encode(torch.rand(1, 3, 64, 64)))
     assert w.shape == (len(v), 4)
-    from viprig.models.skinning_predictor import prompt_positions
+    from viprig.prompts.positions import prompt_positions
     from viprig.view import select_view
 
     pos = prompt_positions(s.mesh, s.skeleton, select_view(s.mesh, s.skeleton)[0])
@@ -331,7 +331,7 @@ def test_prompt_grid_positions():
 def test_prompt_positions_project_and_flag_visibility():
     import trimesh
 
-    from viprig.models.skinning_predictor import prompt_positions
+    from viprig.prompts.positions import prompt_positions
     from viprig.view import View
 
     mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
@@ -392,7 +392,7 @@ def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatc
     import trimesh
     from test_baselines import tube
 
-    import viprig.models.skinning_predictor as SP
+    import viprig.prompts.positions as positions
     from viprig.baselines import bone_heat_weights
     from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
     from viprig.pipeline import Rigger
@@ -408,8 +408,8 @@ def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatc
     pred = SkinningPredictor(cfg).eval()
     vis = VisualEncoder(VisualEncoderConfig(hidden_size=VIS_DIM, num_layers=1, heads=2)).eval()
     seen = []
-    real = SP.prompt_positions
-    monkeypatch.setattr(SP, "prompt_positions", lambda *a, **k: seen.append(a[2]) or real(*a, **k))
+    real = positions.prompt_positions
+    monkeypatch.setattr(positions, "prompt_positions", lambda *a, **k: seen.append(a[2]) or real(*a, **k))
     view = select_view(mesh, sk)[0]
     prompt = rigidity_prompt(mesh, bone_heat_weights(V, F, sk), view)
     w = Rigger(skinning_model=pred, visual_encoder=vis).predict_skinning(mesh, sk, prompt, view)

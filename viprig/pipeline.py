@@ -179,7 +179,8 @@ class Rigger:
             return check_weights(w, len(vertices), skeleton.num_joints)
         import torch
 
-        from .models.skinning_predictor import SkinningPredictor, predict_weights, prompt_positions
+        from .models.skinning_predictor import SkinningPredictor, predict_weights
+        from .prompts.positions import prompt_positions
 
         model = self.skinning_model
         progress(0.3, "encoding the shape")

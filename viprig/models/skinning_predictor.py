@@ -12,7 +12,8 @@ is exactly the backbone's; fresh adapters (zero gates) give the same output as w
 **Deviation from the paper (``spatial=True``, issue #6).** The prompt is a painting over one view, and
 the paper's adapters have no way to tell which part of it belongs to the point or joint that reads it.
 With ``spatial`` the resampler keeps track of image positions, and every adapter query (and the explicit
-γ head) gets its own position in the prompt view, ``(u, v, visible)`` from `prompt_positions` (points:
+γ head) gets its own position in the prompt view, ``(u, v, visible)`` from
+`viprig.prompts.positions.prompt_positions` (points:
 vertex projections, visible when the vertex is a corner of a face seen in some pixel; joints: their
 projections with the interior depth rule of `View.project`); see `viprig.models.adapters`. The adapters
 are still zero-gated (identity at init) and still the only trainable part besides ``R_skin``. Configs
@@ -305,33 +306,3 @@ def predict_weights(
         w = np.where(w >= prune * w.max(1, keepdims=True), w, 0.0)
         w = w / w.sum(1, keepdims=True)
     return w.astype(np.float32)
-
-
-def prompt_positions(mesh, skeleton, view, buffers=None) -> tuple[np.ndarray, np.ndarray]:
-    """Where each vertex and joint sits in the prompt view: ``(u, v, visible)`` rows for a ``spatial`` model.
-
-    ``u, v`` are the projected pixel coordinates scaled to [-1, 1] (x right, y down, the image's
-    row-major order). A vertex is visible when it is a corner of a face that covers some pixel (the
-    vertices a rigidity painting can reach, as in `viprig.prompts.lift_rigidity`); a joint by the
-    interior depth rule of `View.project`.
-
-    Args:
-        mesh: the trimesh; skeleton: a `viprig.Skeleton` (or None for no joints); view: the `View`.
-        buffers: `render_buffers(mesh, view)` when the caller has them (only depth and face ids are read).
-
-    Returns:
-        ``(vertex_pos (V, 3), joint_pos (J, 3))`` float32.
-    """
-    from ..render import render_buffers
-
-    if buffers is None:
-        buffers = render_buffers(mesh, view, color=False)
-    verts = np.asarray(mesh.vertices, np.float64)
-    uv, _ = view._project_raw(verts)
-    seen = buffers.visible_vertices(mesh.faces, len(verts))
-    vpos = np.concatenate([uv / view.size * 2 - 1, seen[:, None]], 1).astype(np.float32)
-    if skeleton is None:
-        return vpos, np.zeros((0, 3), np.float32)
-    juv, _, jvis = view.project(np.asarray(skeleton.joints, np.float64), buffers)
-    jpos = np.concatenate([juv / view.size * 2 - 1, jvis[:, None]], 1).astype(np.float32)
-    return vpos, jpos

@@ -358,7 +358,7 @@ def adapter_features(
         ``{"f_p": [(N, D) float16], "f_j": [(J, D)], "target": [(N, J)], "point_pos": [(N, 3)],
         "joint_pos": [(J, 3)], "regions": [(R, N) bool], "prompts": (S, P + R, M, C)}``.
     """
-    from ..models.skinning_predictor import prompt_positions
+    from ..prompts.positions import prompt_positions
 
     ex = SkinExamples(samples, num_points, 1, seed)
     out = {k: [] for k in ("f_p", "f_j", "target", "point_pos", "joint_pos", "regions", "prompts")}
