@@ -16,7 +16,7 @@ from viprig.models.skeleton_backbone import SkeletonBackbone, SkeletonBackboneCo
 from viprig.models.skeleton_generator import FUSIONS, SkeletonGenerator, SkeletonGeneratorConfig, adapter_layers
 from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig, patchify
 from viprig.skeleton import Skeleton
-from viprig.tokenizer import BOS, EOS, SkeletonTokenizer
+from viprig.tokenizer import BOS, EOS, SkeletonTokenizer, anchor_points
 
 torch.set_num_threads(1)
 MEDIA_DIM = 24
@@ -294,11 +294,11 @@ def test_decoding_hook_equals_adapter_forward():
     _, _, prompt = inputs()
     z = gen.encode_prompt(prompt)
     h = torch.randn(2, 5, 32)
-    plain, cached = gen._hook(z), gen._decoding_hook(z)
+    plain, cached = gen._hook(z), gen._hook(z, cached=True)
     with torch.no_grad():
         for i in range(4):
             assert torch.allclose(plain(i, h), cached(i, h), atol=1e-6)
-    assert gen._decoding_hook(None) is None
+    assert gen._hook(None, cached=True) is None
 
 
 def test_from_backbone_copies_weights():
@@ -309,3 +309,118 @@ def test_from_backbone_copies_weights():
     with torch.no_grad():
         lat = bb.encode_shape(points)
         assert torch.equal(gen(lat, tokens, prompt), bb(lat, tokens))
+
+
+# ------------------------------------------------------------------------------ spatial anchors (issue #5)
+
+
+def _project(points: np.ndarray) -> np.ndarray:
+    """A front orthographic view of the [-1, 1] cube: u = x, v = -y, visible inside the frame."""
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    uv = np.stack([p[:, 0], -p[:, 1]], 1) * 1.2
+    return np.concatenate([uv, (np.abs(uv) <= 1).all(1, keepdims=True)], 1).astype(np.float32)
+
+
+def _anchors(tokens: torch.Tensor) -> torch.Tensor:
+    rows = []
+    for seq in tokens.tolist():
+        points, known = anchor_points(seq)
+        rows.append(torch.from_numpy(_project(points) * known[:, None]))
+    return torch.stack(rows).to(tokens.device)  # (B, T, 3)
+
+
+def spatial_generator(seed: int = 0, open_gates: bool = False, coverage: bool = False) -> SkeletonGenerator:
+    gen = tiny_generator("full", seed=seed, spatial=True, coverage=coverage)
+    if open_gates:
+        g = torch.Generator().manual_seed(seed)
+        for a in gen.adapters.values():
+            a.alpha.data.fill_(0.6)
+            a.beta.data.fill_(-0.5)
+            if coverage:
+                a.cover_logit.data = torch.randn(a.cover_logit.shape, generator=g)
+                a.cover_value.data = torch.randn(a.cover_value.shape, generator=g)
+    return gen
+
+
+@pytest.mark.parametrize("coverage", [False, True])
+def test_fresh_spatial_adapters_are_exactly_the_backbone(coverage):
+    gen = spatial_generator(coverage=coverage)
+    points, tokens, prompt = inputs()
+    lat = gen.backbone.encode_shape(points)
+    with torch.no_grad():
+        assert torch.equal(gen(lat, tokens, prompt, _anchors(tokens)), gen.backbone(lat, tokens))
+
+
+@pytest.mark.parametrize("coverage", [False, True])
+def test_spatial_trainable_parameters_all_get_gradients(coverage):
+    gen = spatial_generator(open_gates=True, coverage=coverage).freeze_backbone().train()
+    points, tokens, prompt = inputs()
+    tokens[:, -3:] = EOS
+    with torch.no_grad():
+        lat = gen.backbone.encode_shape(points)
+    gen.loss(lat, tokens, prompt.repeat(1, 2, 1)[:, :17], _anchors(tokens)).backward()  # 1 CLS + 4x4 patches
+    trainable = {id(p) for p in gen.trainable_parameters()}
+    assert trainable == {id(p) for p in gen.parameters() if p.requires_grad}
+    for name, p in gen.named_parameters():
+        if id(p) in trainable:
+            assert p.grad is not None and p.grad.abs().sum() > 0, name
+        else:
+            assert p.grad is None, name
+    assert any("log_tau" in n for n, _ in gen.named_parameters())
+    assert coverage == any("cover" in n for n, _ in gen.named_parameters())
+
+
+def test_spatial_anchors_change_the_output():
+    gen = spatial_generator(open_gates=True)
+    points, tokens, prompt = inputs()
+    lat = gen.backbone.encode_shape(points)
+    a = _anchors(tokens)
+    with torch.no_grad():
+        moved = a.clone()
+        moved[..., :2] = moved[..., :2].flip(-1)
+        assert not torch.allclose(gen(lat, tokens, prompt, a), gen(lat, tokens, prompt, moved))
+
+
+@pytest.mark.parametrize("coverage", [False, True])
+def test_spatial_decoding_sees_the_anchors_teacher_forcing_trains_on(monkeypatch, coverage):
+    # The logits of every decoding step must be the teacher-forced logits of the decoded sequence with
+    # the anchors `anchor_points` gives it: training and decoding read the same positions.
+    from viprig.models import skeleton_generator as sg
+
+    gen = spatial_generator(seed=3, open_gates=True, coverage=coverage).double()
+    points, _, prompt = inputs(B=1)
+    lat = gen.backbone.encode_shape(points.double())
+    seen, pick = [], sg._pick
+    monkeypatch.setattr(sg, "_pick", lambda logits, mask, **kw: seen.append(logits) or pick(logits, mask, **kw))
+    for use_cache in (True, False):
+        seen.clear()
+        toks = gen.generate_tokens(lat, prompt.double(), max_joints=8, project=_project, use_cache=use_cache)
+        t = torch.tensor([toks])
+        with torch.no_grad():
+            forced = gen(lat, t[:, :-1], prompt.double(), _anchors(t)[:, :-1].double())[0]  # (T-1, V)
+        assert len(seen) == len(toks) - 1
+        assert torch.allclose(torch.stack(seen), forced.float(), atol=1e-5)
+
+
+def test_coverage_is_the_running_max_over_visible_anchors():
+    gen = spatial_generator(coverage=True)
+    zp = gen.resampler.token_positions().detach()
+    pos = torch.tensor([[[0, 0, 0.0], [*zp[0].tolist(), 1.0], [*zp[3].tolist(), 0.0], [*zp[2].tolist(), 1.0]]])
+    cover, state = gen._coverage(pos)
+    assert cover.shape == (1, 4, 4) and torch.equal(state, cover[:, -1])
+    assert (cover[0, 0] == 0).all()  # hidden anchors cover nothing
+    assert cover[0, 1, 0] == 1 and cover[0, 2, 3] < 1  # the hidden anchor at token 3 adds nothing
+    assert (cover[0, 1:].diff(dim=0) >= 0).all() and cover[0, 3, 2] == 1  # it only grows
+    step, _ = gen._coverage(pos[:, 3:], cover[:, 2])  # decoding: one row at a time from the state
+    assert torch.equal(step[0, 0], cover[0, 3])
+    with pytest.raises(RigError, match="spatial"):
+        tiny_generator("full", coverage=True)
+
+
+def test_spatial_generator_needs_the_view():
+    gen = spatial_generator()
+    points, _, prompt = inputs(B=1)
+    lat = gen.backbone.encode_shape(points)
+    with pytest.raises(RigError, match="projection"):
+        gen.generate(lat, prompt)
+    assert gen.generate(lat, None, max_joints=4).num_joints >= 1  # no prompt: the backbone, no view needed

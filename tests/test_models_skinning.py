@@ -387,7 +387,66 @@ def test_old_style_prompt_functions_are_recognized():
     assert not _legacy(default_rigidity_prompts) and not _legacy(lambda s, view, seeds, repaint_seeds: None)
 
 
-def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatch):
+def _with_rgb(pos: dict, seed: int = 2) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    return {k: torch.cat([v, torch.rand(*v.shape[:2], 3, generator=g) * v[..., 2:3]], -1) for k, v in pos.items()}
+
+
+def test_with_pixels_reads_the_colour_under_each_visible_point():
+    from viprig.prompts.positions import with_pixels
+
+    img = np.zeros((4, 4, 3), np.uint8)
+    img[0, 3] = (255, 0, 0)  # top-right pixel
+    img[2, 1] = (0, 255, 51)
+    pos = np.array([[0.9, -0.9, 1], [-0.4, 0.1, 1], [0.9, -0.9, 0], [1.0, 1.0, 1]], np.float32)
+    out = with_pixels(pos, img)
+    np.testing.assert_array_equal(out[:, :3], pos)
+    np.testing.assert_allclose(out[:, 3:], [[1, 0, 0], [0, 1, 0.2], [0, 0, 0], [0, 0, 0]], atol=1e-6)
+    tensor = torch.from_numpy(img).permute(2, 0, 1).float() / 255  # the training cache's layout
+    np.testing.assert_allclose(with_pixels(pos, tensor), out, atol=1e-6)
+
+
+def test_pixel_read_fresh_is_the_backbone_and_every_part_trains():
+    m = model("full", spatial=True, pixel_read=True)
+    pts, joints, hops, mask, lat, tokens = batch()
+    pos = _with_rgb(positions())
+    with torch.no_grad():
+        assert torch.equal(m(pts, joints, hops, mask, lat, tokens, **pos), m.backbone(pts, joints, hops, mask, lat))
+    m.freeze_backbone()
+    m.train()
+    m.backbone.eval()
+    for a in m.adapters.values():
+        a.alpha.data.fill_(0.5)
+        a.beta.data.fill_(0.5)
+    q = torch.softmax(torch.randn(2, 150, 6), -1).masked_fill(~mask[:, None], 0)
+    kl_loss(m(pts, joints, hops, mask, lat, tokens, log=True, **pos), q / q.sum(-1, keepdim=True), mask).backward()
+    for name, p in m.named_parameters():
+        assert (p.grad is not None and p.grad.abs().sum() > 0) == p.requires_grad, name
+    with pytest.raises(ValueError, match="spatial"):
+        model("full", spatial=False, pixel_read=True)
+
+
+def test_pixel_read_point_sees_its_own_paint_only():
+    """Repainting the pixel under one point changes that point's adapter output and no other point's."""
+    m = model("full", spatial=True, pixel_read=True)
+    with torch.no_grad():
+        for name, p in m.named_parameters():
+            if name.endswith(("alpha", "beta")):
+                p.fill_(1.0)
+    tokens = torch.randn(1, 10, VIS_DIM)
+    rows = [[-0.5, -0.5, 1.0, 0.9, 0.1, 0.1], [0.5, 0.5, 1.0, 0.2, 0.2, 0.9], [0.0, 0.3, 1.0, 0.5, 0.5, 0.5]]
+    pos = torch.tensor([rows])
+    edited = pos.clone()
+    edited[0, 0, 3:] = torch.tensor([0.1, 0.1, 0.9])
+    h = torch.randn(1, 3, 32)
+    with torch.no_grad():
+        a, b = (m.injection(tokens).post_point(h, p) for p in (pos, edited))
+    change = (a - b).norm(dim=-1)[0]
+    assert change[0] > 0 and torch.equal(change[1:], torch.zeros(2))
+
+
+@pytest.mark.parametrize("pixel_read", [False, True])
+def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatch, pixel_read):
     """`Rigger.predict_skinning` hands a spatial model the positions of the view the prompt was drawn in."""
     import trimesh
     from test_baselines import tube
@@ -403,9 +462,9 @@ def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatc
     mesh = trimesh.Trimesh(V, F, process=False)
     sk = Skeleton(np.stack([np.zeros(3), np.linspace(-0.8, 0.8, 3), np.zeros(3)], 1), np.arange(3) - 1)
     torch.manual_seed(0)
-    cfg = tiny_config("full", spatial=True, num_queries=16)
+    cfg = tiny_config("full", spatial=True, num_queries=16, pixel_read=pixel_read)
     cfg.backbone.shape.num_points = 64
-    pred = SkinningPredictor(cfg).eval()
+    pred = SkinningPredictor(cfg).eval()  # a pixel-read model fails on 3-column positions: it runs only on 6
     vis = VisualEncoder(VisualEncoderConfig(hidden_size=VIS_DIM, num_layers=1, heads=2)).eval()
     seen = []
     real = positions.prompt_positions

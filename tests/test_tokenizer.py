@@ -14,6 +14,7 @@ from viprig.tokenizer import (
     VOCAB_SIZE,
     GrammarState,
     SkeletonTokenizer,
+    anchor_points,
     dequantize,
     max_sequence_length,
     quantize,
@@ -62,6 +63,23 @@ def test_chain_and_branch_layout():
     dec = TOK.decode(tokens)
     assert dec.parents.tolist() == [-1, 0, 1, 0]
     np.testing.assert_array_equal(dec.joints, dequantize(quantize(joints)))
+
+
+def test_anchor_is_the_last_complete_joint():
+    # root -> a -> b, and root -> c: while a joint's bins stream in, the anchor is the joint it grows from
+    joints = np.array([[0, 0, 0], [0, 0.5, 0], [0, 1, 0], [0.5, 0, 0.5]], np.float32)
+    tokens = TOK.encode(Skeleton(joints, [-1, 0, 1, 0]))  # BOS r a b BRANCH r c EOS
+    points, known = anchor_points(tokens)
+    r, a, b, c = dequantize(quantize(joints))
+    # the anchor after each token: none until the root's 3rd bin; b through BRANCH and the parent's bins
+    expect = [None] * 3 + [r] * 3 + [a] * 3 + [b] * 4 + [r] * 3 + [c] * 2
+    assert len(expect) == len(tokens) == 18
+    assert known.tolist() == [e is not None for e in expect]
+    for t, e in enumerate(expect):
+        if e is not None:
+            np.testing.assert_array_equal(points[t], e)
+        else:
+            assert (points[t] == 0).all()
 
 
 def test_child_order_uses_zxy_key():

@@ -141,6 +141,32 @@ def test_adapter_job_trains_only_resampler_and_adapters(tmp_path, frozen_parts):
     assert 1 <= sk.num_joints <= 8
 
 
+def test_spatial_adapter_job_caches_anchor_positions_and_trains(tmp_path, frozen_parts):
+    from viprig.prompts.positions import anchor_positions
+    from viprig.tokenizer import SkeletonTokenizer
+    from viprig.view import View
+
+    _, bb, vis = frozen_parts
+    job = SkeletonAdaptersJob(train=tiny_train(3), backbone=str(bb), visual=str(vis), out=str(tmp_path / "sp"))
+    job.model.num_queries, job.model.resampler_depth = 4, 1
+    job.model.spatial = job.model.coverage = True
+    views = {}
+
+    def view_fn(sample):  # a different camera per sample, recorded
+        return views.setdefault(id(sample), View.canonical(("front", "left", "right", "back")[len(views) % 4]))
+
+    samples = fake_samples()
+    train_adapters(job, samples, prompt_fn=fake_prompts, view_fn=view_fn)
+    feats = torch.load(tmp_path / "sp" / "features.pt", weights_only=False)
+    for i, s in enumerate(samples):  # the cache holds each sequence's anchors in that sample's own view
+        t = SkeletonTokenizer().encode(s.skeleton)
+        assert torch.equal(feats["anchors"][i, : len(t)], torch.from_numpy(anchor_positions(views[id(s)], t)))
+        assert (feats["anchors"][i, len(t) :] == 0).all()
+    gen = load_pretrained(SkeletonGenerator, tmp_path / "sp")
+    assert gen.config.spatial and gen.config.coverage
+    assert all(float(a.cover_logit.detach().abs().sum()) > 0 for a in gen.adapters.values())  # coverage trained
+
+
 def test_visual_job_pretrains_embedded_encoder(tmp_path):
     job = VisualEncoderJob(model=tiny_visual_config(), train=tiny_train(3), out=str(tmp_path / "v"))
     summary = train_visual(job, fake_samples(3), images_fn=lambda s, seed: fake_prompts(s, [seed, seed + 1]))

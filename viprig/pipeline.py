@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -20,6 +21,7 @@ if TYPE_CHECKING:  # torch loads only when a model runs, so `import viprig` stay
     import torch
 
 from .errors import RigError
+from .prompts.positions import view_positions
 from .rig import Rig, check_weights
 from .skeleton import Skeleton
 from .view import View
@@ -136,6 +138,7 @@ class Rigger:
                 top_p=float(top_p),
                 seed=int(seed),
                 max_joints=max_joints,
+                project=None if image is None else partial(view_positions, view),
             )
 
     # ------------------------------------------------------------------ stage 2
@@ -180,7 +183,7 @@ class Rigger:
         import torch
 
         from .models.skinning_predictor import SkinningPredictor, predict_weights
-        from .prompts.positions import prompt_positions
+        from .prompts.positions import prompt_positions, with_pixels
 
         model = self.skinning_model
         progress(0.3, "encoding the shape")
@@ -192,6 +195,8 @@ class Rigger:
             net = model if (tokens is not None or not isinstance(model, SkinningPredictor)) else model.backbone
             spatial = tokens is not None and isinstance(model, SkinningPredictor) and model.config.spatial
             positions = prompt_positions(mesh, skeleton, view) if spatial else None  # where each point sits in the view
+            if spatial and model.config.pixel_read:
+                positions = tuple(with_pixels(p, image) for p in positions)  # and the paint right there
             w = predict_weights(
                 net, vertices, normals, skeleton, latents[0], tokens, prune=SKIN_PRUNE, positions=positions
             )

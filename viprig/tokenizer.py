@@ -106,6 +106,50 @@ def dequantize(b: np.ndarray) -> np.ndarray:
     return ((np.asarray(b, dtype=np.float64) + 0.5) / NUM_BINS * (hi - lo) + lo).astype(np.float32)
 
 
+class AnchorTracker:
+    """Where decoding "is": the last complete coordinate triple of the tokens seen so far.
+
+    A triple completes at the third bin of a joint (or of a ``BRANCH`` parent), so while the bins of a
+    joint are being emitted the anchor is its parent (or the joint before it), and after a ``BRANCH``
+    parent it is that parent. A spatial skeleton generator uses the anchor's position in the prompt view
+    to look at the part of the sketch it is growing from.
+    """
+
+    def __init__(self) -> None:
+        self.point: np.ndarray | None = None  # (3,) float32 in [-1, 1], None before the first triple
+        self._bins: list[int] = []
+
+    def step(self, token: int) -> np.ndarray | None:
+        """Take one token; returns the anchor after it."""
+        if 0 <= token < NUM_BINS:
+            self._bins.append(int(token))
+            if len(self._bins) == 3:
+                self.point, self._bins = dequantize(np.asarray(self._bins)), []
+        else:
+            self._bins = []
+        return self.point
+
+
+def anchor_points(tokens: list[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`AnchorTracker` over a whole sequence: the anchor after every token.
+
+    Args:
+        tokens: a sequence (or prefix) ``[BOS, …]``.
+
+    Returns:
+        ``points`` (T, 3) float32 in [-1, 1] (zeros before the first triple) and ``known`` (T,) bool.
+    """
+    toks = np.asarray(tokens, dtype=np.int64).reshape(-1)
+    points = np.zeros((len(toks), 3), np.float32)
+    known = np.zeros(len(toks), bool)
+    tracker = AnchorTracker()
+    for t, tok in enumerate(toks):
+        p = tracker.step(int(tok))
+        if p is not None:
+            points[t], known[t] = p, True
+    return points, known
+
+
 def max_sequence_length(num_joints: int) -> int:
     """Longest token sequence (with BOS and EOS) for ``num_joints`` joints: every non-root joint branched."""
     return 2 + 3 + 7 * max(num_joints - 1, 0)

@@ -2,7 +2,11 @@
 
 Checkpoints come from ``--weights`` (the shipped ones by default); the ablation variants, trained with
 the same budget, from ``--ablations DIR`` holding ``skeleton-{prefix,ca4,ca2,full}/`` and
-``skinning-{explicit,no_point,no_joint,full}/`` model folders.
+``skinning-{explicit,no_point,no_joint,full}/`` model folders, plus our deviations from the paper when
+present: ``skeleton-spatial/`` and ``skeleton-coverage/`` (full fusion with spatial anchors, and with
+coverage too), ``skinning-pixel/`` and ``skinning-explicit_pixel/`` (spatial full / explicit with pixel
+read). ``--shipped`` adds a row for the shipped weights when they were trained apart from the ablations
+(longer, for instance).
 """
 
 from __future__ import annotations
@@ -15,8 +19,14 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from .report import record  # noqa: E402
 
-FUSIONS = ("prefix", "ca4", "ca2", "full")
-INJECTIONS = ("explicit", "no_point", "no_joint", "full")
+FUSIONS = ("prefix", "ca4", "ca2", "full", "spatial", "coverage")
+INJECTIONS = ("explicit", "no_point", "no_joint", "full", "pixel", "explicit_pixel")
+LABELS = {  # our deviations from the paper
+    "spatial": "full + spatial anchors",
+    "coverage": "full + spatial anchors + coverage",
+    "pixel": "full + pixel read",
+    "explicit_pixel": "explicit + pixel read",
+}
 
 
 def _load_variants(root: Path, stage: str, names: tuple[str, ...]):
@@ -63,8 +73,10 @@ def run_skeleton(args, splits) -> None:
     }
     for name, model in _load_variants(Path(args.ablations), "skeleton", FUSIONS).items():
         r = Rigger(skeleton_model=model, visual_encoder=base.visual_encoder)
-        methods[f"ViP-Rig {name}"] = lambda c, r=r: r.generate_skeleton(c.mesh, c.skeleton_prompt, c.view)
-    if not any(m.startswith("ViP-Rig") for m in methods):
+        methods[f"ViP-Rig {LABELS.get(name, name)}"] = lambda c, r=r: r.generate_skeleton(
+            c.mesh, c.skeleton_prompt, c.view
+        )
+    if args.shipped or not any(m.startswith("ViP-Rig") for m in methods):
         methods["ViP-Rig (shipped)"] = lambda c: base.generate_skeleton(c.mesh, c.skeleton_prompt, c.view)
     tables = {name: sk.table(sk.evaluate(methods, cases, name)) for name, cases in splits.items()}
     record("skeleton", tables, notes=args.note)
@@ -89,8 +101,10 @@ def run_skinning(args, splits) -> None:
     riggers = {}
     for name, model in _load_variants(Path(args.ablations), "skinning", INJECTIONS).items():
         riggers[name] = r = Rigger(skinning_model=model, visual_encoder=base.visual_encoder)
-        methods[f"ViP-Rig {name}"] = lambda c, r=r: r.predict_skinning(c.mesh, c.skeleton, c.rigidity_prompt, c.view)
-    if not riggers:
+        methods[f"ViP-Rig {LABELS.get(name, name)}"] = lambda c, r=r: r.predict_skinning(
+            c.mesh, c.skeleton, c.rigidity_prompt, c.view
+        )
+    if args.shipped or not riggers:
         riggers["shipped"] = base
         methods["ViP-Rig (shipped)"] = lambda c: base.predict_skinning(c.mesh, c.skeleton, c.rigidity_prompt, c.view)
     tables = {name: skn.table(skn.evaluate(methods, cases, name)) for name, cases in splits.items()}
@@ -101,7 +115,7 @@ def run_skinning(args, splits) -> None:
             splits["SynthRig test"][: args.n_edit],
         )
         rows.append(
-            [name, loc["entropy_before"], loc["entropy_after"], loc["entropy_drop"], loc["l1_inside"],
+            [LABELS.get(name, name), loc["entropy_before"], loc["entropy_after"], loc["entropy_drop"], loc["l1_inside"],
              loc["l1_outside"], loc["outside_inside_ratio"], loc["share_meeting_targets"], loc["n"]]
         )  # fmt: skip
     tables["edit locality (SynthRig test, one region repainted rigid)"] = {
@@ -120,6 +134,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--n-test", type=int, default=200)
     p.add_argument("--n-zeroshot", type=int, default=100)
     p.add_argument("--n-edit", type=int, default=40)
+    p.add_argument("--shipped", action="store_true", help="add a row for the shipped weights next to the ablations")
     p.add_argument("--note", action="append", default=[], help="a line to print under the section")
     args = p.parse_args(argv)
     import torch

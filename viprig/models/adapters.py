@@ -31,6 +31,7 @@ from torch import nn
 from .layers import Attention, FeedForward, FourierEmbed
 
 POS_DIM = 3  # (u, v, visible): u, v in [-1, 1] (image x right, y down), visible in {0, 1}
+PIXEL_POS_DIM = POS_DIM + 3  # (u, v, visible, r, g, b): with the prompt's colour under the point (pixel read)
 
 
 def prompt_grid(num_tokens: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -52,7 +53,7 @@ def prompt_grid(num_tokens: int) -> tuple[torch.Tensor, torch.Tensor]:
     raise ValueError(f"{num_tokens} visual tokens are not a square patch grid (with or without a CLS token)")
 
 
-def _sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """(..., N, 2), (..., M, 2) → (..., N, M) squared distances."""
     return ((a[..., :, None, :] - b[..., None, :, :]) ** 2).sum(-1)
 
@@ -107,7 +108,7 @@ class PerceiverResampler(nn.Module):
             pos, is_patch = (t.to(media.device) for t in prompt_grid(M))
             media = media + self.pos_embed(pos).to(media.dtype) * is_patch[:, None].to(media.dtype)
             lat = lat + self.pos_embed(self.query_pos)
-            prior = -_sq_dist(self.query_pos, pos) / (2 * self.log_sigma.exp() ** 2)  # (K, M)
+            prior = -sq_dist(self.query_pos, pos) / (2 * self.log_sigma.exp() ** 2)  # (K, M)
             prior = prior.masked_fill(~is_patch[None], 0.0)
             bias = torch.cat([prior, prior.new_zeros(prior.shape[0], prior.shape[0])], 1)[None, None].to(media.dtype)
         for layer in self.layers:
@@ -125,12 +126,16 @@ class SpatialQuery(nn.Module):
     """Position terms of a spatial cross-attention query (see the module docstring).
 
     ``embed(pos)`` (B, n, dim) is added to the normalized query; ``bias(pos, token_pos)`` (B, H, n, K) is the
-    per-head locality prior, zero for points hidden in the prompt view.
+    per-head locality prior, zero for points hidden in the prompt view. ``pos_dim`` is `POS_DIM`, or
+    `PIXEL_POS_DIM` when each row also carries the prompt's colour at the point (only embedded).
     """
 
-    def __init__(self, *, dim: int, heads: int, pos_freqs: int = 4, tau_range: tuple[float, float] = (0.1, 1.0)):
+    def __init__(
+        self, *, dim: int, heads: int, pos_freqs: int = 4, tau_range: tuple[float, float] = (0.1, 1.0),
+        pos_dim: int = POS_DIM,
+    ) -> None:  # fmt: skip
         super().__init__()
-        self.embed = FourierEmbed(in_dim=POS_DIM, dim=dim, num_freqs=pos_freqs)
+        self.embed = FourierEmbed(in_dim=pos_dim, dim=dim, num_freqs=pos_freqs)
         lo, hi = math.log(tau_range[0]), math.log(tau_range[1])
         self.log_tau = nn.Parameter(torch.linspace(lo, hi, heads) if heads > 1 else torch.tensor([lo]))
 
@@ -144,7 +149,7 @@ class SpatialQuery(nn.Module):
         return q + self.embed(pos), self.bias(pos, token_pos)
 
     def bias(self, pos: torch.Tensor, token_pos: torch.Tensor) -> torch.Tensor:
-        d2 = _sq_dist(pos[..., :2], token_pos.to(pos.dtype))  # (B, n, K)
+        d2 = sq_dist(pos[..., :2], token_pos.to(pos.dtype))  # (B, n, K)
         tau2 = (2 * self.log_tau.exp() ** 2).to(pos.dtype)
         return -(d2[:, None] / tau2[None, :, None, None]) * pos[:, None, :, 2:3]  # (B, H, n, K)
 
@@ -153,11 +158,17 @@ class GatedAdapter(nn.Module):
     """``H + tanh(α)·CrossAttn(H, Z, Z)`` then ``+ tanh(β)·FFN(·)``, α = β = 0 at init.
 
     With ``spatial=True`` the query also carries its position in the prompt view (module docstring).
+
+    With ``coverage=True`` the caller may pass ``cover`` (B, N, K) in [0, 1]: how much of each prompt token
+    the query's sequence has already covered (the skeleton generator: joints drawn there are already
+    generated). It adds ``λ_h · cover`` to the attention logits of head h, and the attention-weighted
+    coverage of what the head read, ``Σ_k a_k cover_k``, times a learned vector ``e_h`` to its output,
+    so a head can look away from what is done and report whether what it sees is done (λ = e = 0 at init).
     """
 
     def __init__(
         self, *, dim: int, context_dim: int | None = None, heads: int = 4, ff_mult: int = 2, spatial: bool = False,
-        pos_freqs: int = 4,
+        pos_freqs: int = 4, pos_dim: int = POS_DIM, coverage: bool = False,
     ) -> None:  # fmt: skip
         super().__init__()
         self.norm = nn.LayerNorm(dim)
@@ -165,7 +176,10 @@ class GatedAdapter(nn.Module):
         self.ff = FeedForward(dim=dim, mult=ff_mult)
         self.alpha = nn.Parameter(torch.zeros(1))
         self.beta = nn.Parameter(torch.zeros(1))
-        self.spatial = SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs) if spatial else None
+        self.spatial = SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs, pos_dim=pos_dim) if spatial else None
+        if coverage:
+            self.cover_logit = nn.Parameter(torch.zeros(heads))  # λ_h
+            self.cover_value = nn.Parameter(torch.zeros(heads, dim // heads))  # e_h
 
     def forward(
         self,
@@ -173,14 +187,35 @@ class GatedAdapter(nn.Module):
         z: torch.Tensor,
         pos: torch.Tensor | None = None,
         token_pos: torch.Tensor | None = None,
+        kv: tuple[torch.Tensor, torch.Tensor] | None = None,
+        cover: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """h (B, N, dim) hidden states, z (B, K, context_dim) prompt tokens → (B, N, dim).
 
         ``pos`` (B, N, 3) ``(u, v, visible)`` of the queries and ``token_pos`` (K, 2) of the tokens are used
-        by a spatial adapter when both are given (otherwise it attends by content alone).
+        by a spatial adapter when both are given (otherwise it attends by content alone). ``kv`` is
+        ``self.attn.context_kv(z)`` when the caller reuses it over many calls (token-by-token decoding).
+        ``cover`` (B, N, K) is read by a ``coverage`` adapter (class docstring).
         """
         q, bias = self.norm(h), None
         if self.spatial is not None:
             q, bias = self.spatial.query(q, pos, token_pos)
-        h = h + self.alpha.tanh() * self.attn(q, z, bias=bias)
+        if cover is not None and hasattr(self, "cover_logit"):
+            att = self._covered_attention(q, z, bias, kv, cover)
+        else:
+            att = self.attn(q, z, bias=bias, kv=kv)
+        h = h + self.alpha.tanh() * att
         return h + self.beta.tanh() * self.ff(h)
+
+    def _covered_attention(self, q, z, bias, kv, cover: torch.Tensor) -> torch.Tensor:
+        a = self.attn
+        B, N, D = q.shape
+        qh = a.to_q(q).view(B, N, a.heads, -1).transpose(1, 2)  # (B, H, N, d)
+        k, v = kv if kv is not None else a.context_kv(z)  # (B, H, K, d)
+        c = cover[:, None].to(q.dtype)  # (B, 1, N, K)
+        logits = qh @ k.transpose(-1, -2) * qh.shape[-1] ** -0.5 + self.cover_logit[:, None, None] * c
+        if bias is not None:
+            logits = logits + bias
+        w = logits.softmax(-1)  # (B, H, N, K)
+        out = w @ v + (w * c).sum(-1, keepdim=True) * self.cover_value[:, None, :]  # (B, H, N, d)
+        return a.to_out(out.transpose(1, 2).reshape(B, N, D))

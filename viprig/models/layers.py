@@ -38,12 +38,11 @@ class Attention(nn.Module):
         key_mask: torch.Tensor | None = None,  # (B, M) bool, True = attend
         causal: bool = False,
         cache: dict | None = None,
+        kv: tuple[torch.Tensor, torch.Tensor] | None = None,  # `context_kv(context)`, reused across calls
     ) -> torch.Tensor:
         B, N, D = x.shape
         q = self.to_q(x).view(B, N, self.heads, -1).transpose(1, 2)  # (B, H, N, d)
-        k, v = self.to_kv(x if context is None else context).chunk(2, dim=-1)
-        k = k.view(B, k.shape[1], self.heads, -1).transpose(1, 2)  # (B, H, M, d)
-        v = v.view(B, v.shape[1], self.heads, -1).transpose(1, 2)
+        k, v = kv if kv is not None else self.context_kv(x if context is None else context)  # (B, H, M, d)
         if cache is not None:
             k, v = _append_to_cache(cache, k, v)
         mask = None
@@ -62,6 +61,12 @@ class Attention(nn.Module):
             mask = cm if mask is None else mask + cm
         out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, H, N, d)
         return self.to_out(out.transpose(1, 2).reshape(B, N, D))
+
+    def context_kv(self, context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Keys and values (B, H, M, d) of a context (B, M, Dc): cross-attention decoding computes them once."""
+        k, v = self.to_kv(context).chunk(2, dim=-1)
+        B, M = context.shape[:2]
+        return tuple(t.view(B, M, self.heads, -1).transpose(1, 2) for t in (k, v))
 
 
 def _append_to_cache(cache: dict, k: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -8,6 +8,21 @@ The skeletal prompt's dense visual tokens ``E_vis(I_skel)`` are compressed by th
 - ``ca2`` / ``ca4``: after every 2nd / 4th layer;
 - ``prefix``: no adapters; ``Z`` is placed after the shape prefix, and only the resampler trains.
 
+**Spatial anchors (deviation from the paper, ``spatial=True``; issue #5).** The sketch is a drawing in one
+view, and the paper's adapters read K global tokens with no way to know which stroke continues the
+joint being grown. With ``spatial`` the resampler and adapters are the spatial ones of
+`viprig.models.adapters`, and each token's adapter query carries the ``(u, v, visible)`` of its
+*anchor* (`viprig.tokenizer.AnchorTracker`: the last complete joint, i.e. the parent of the joint being
+emitted) in the prompt view, so it can attend to the strokes around it. Training takes the anchors of the
+ground-truth sequence; decoding projects its own anchors with the ``project`` callable. Fresh adapters
+are still the identity.
+
+**Coverage (``coverage=True``, with ``spatial``).** An AR model that cannot tell which strokes it has
+already turned into joints keeps adding joints (the backbone alone runs to the joint cap on most
+meshes). With ``coverage`` each resampled token k gets, at every step, ``cover_k = max_j
+exp(−‖p_k − uv_j‖² / 2σ²)`` over the anchors so far (σ learnable), and the adapters read it
+(`GatedAdapter`, ``coverage``): the coverage mechanism of neural machine translation, over the sketch.
+
 With ``prompt_tokens=None`` the generator is exactly the backbone (the paper's UniRig row and the
 app's "auto rig"). Decoding is grammar-constrained (`viprig.tokenizer.GrammarState`), seeded through
 a private `torch.Generator`, and uses one KV cache per layer; a cache-free path exists for checks.
@@ -15,20 +30,23 @@ a private `torch.Generator`, and uses one KV cache per layer; a cache-free path 
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from ..errors import RigError
 from ..skeleton import MAX_JOINTS, Skeleton
-from ..tokenizer import SkeletonTokenizer
-from .adapters import GatedAdapter, PerceiverResampler
+from ..tokenizer import AnchorTracker, SkeletonTokenizer
+from .adapters import GatedAdapter, PerceiverResampler, sq_dist
 from .skeleton_backbone import Hook, SkeletonBackbone, SkeletonBackboneConfig, next_token_loss
 
 FUSIONS = ("full", "ca2", "ca4", "prefix")
 MAX_BONE_TOKENS = 7  # BRANCH + 3 parent bins + 3 joint bins
+Projector = Callable[[np.ndarray], np.ndarray]  # (N, 3) model-frame points -> (N, 3) (u, v, visible) in the view
 
 
 @dataclass
@@ -47,6 +65,11 @@ class SkeletonGeneratorConfig:
         resample_shape: also give the resampler the shape latents (projected to ``media_dim``) as keys
             and values next to the visual tokens; off by default, as in the paper, where
             ``Z = R_skel(E_vis(I))``.
+        spatial: spatial resampler and adapters, with anchor positions on the token queries (module
+            docstring); False is the paper's global version (and what configs written before it load as).
+        pos_freqs: Fourier octaves of the position encodings (spatial only).
+        coverage: the adapters also read how much of each prompt token the joints so far cover (module
+            docstring; spatial only).
     """
 
     backbone: SkeletonBackboneConfig = field(default_factory=SkeletonBackboneConfig)
@@ -58,6 +81,9 @@ class SkeletonGeneratorConfig:
     adapter_heads: int = 4
     adapter_ff_mult: int = 2
     resample_shape: bool = False
+    spatial: bool = False
+    pos_freqs: int = 4
+    coverage: bool = False
 
 
 def adapter_layers(fusion: str, depth: int) -> list[int]:
@@ -82,6 +108,8 @@ class SkeletonGenerator(nn.Module):
         super().__init__()
         self.config = config
         c, b = config, config.backbone
+        if c.coverage and not c.spatial:
+            raise RigError("coverage needs spatial=True: it is measured between anchors and token positions")
         self.backbone = SkeletonBackbone(b)
         self.resampler = PerceiverResampler(
             dim=b.dim,
@@ -89,11 +117,22 @@ class SkeletonGenerator(nn.Module):
             num_queries=c.num_queries,
             depth=c.resampler_depth,
             heads=c.resampler_heads,
+            spatial=c.spatial,
+            pos_freqs=c.pos_freqs,
         )
         self.shape_to_media = nn.Linear(b.shape.dim, c.media_dim) if c.resample_shape else None
+        self.log_cover_sigma = nn.Parameter(torch.tensor(math.log(0.1))) if c.coverage else None
         self.adapters = nn.ModuleDict(
             {
-                str(i): GatedAdapter(dim=b.dim, context_dim=b.dim, heads=c.adapter_heads, ff_mult=c.adapter_ff_mult)
+                str(i): GatedAdapter(
+                    dim=b.dim,
+                    context_dim=b.dim,
+                    heads=c.adapter_heads,
+                    ff_mult=c.adapter_ff_mult,
+                    spatial=c.spatial,
+                    pos_freqs=c.pos_freqs,
+                    coverage=c.coverage,
+                )  # fmt: skip
                 for i in adapter_layers(c.fusion, b.depth)
             }
         )
@@ -123,7 +162,8 @@ class SkeletonGenerator(nn.Module):
     def trainable_parameters(self) -> list[nn.Parameter]:
         """The parameters of the adapter stage: resampler, adapters (and the shape projection)."""
         mods = [self.resampler, self.adapters] + ([self.shape_to_media] if self.shape_to_media is not None else [])
-        return [p for m in mods for p in m.parameters()]
+        extra = [self.log_cover_sigma] if self.log_cover_sigma is not None else []
+        return [p for m in mods for p in m.parameters()] + extra
 
     def encode_prompt(self, prompt_tokens: torch.Tensor, shape_latents: torch.Tensor | None = None) -> torch.Tensor:
         """``Z_skel = R_skel(E_vis(I))``.
@@ -148,43 +188,59 @@ class SkeletonGenerator(nn.Module):
             prefix = torch.cat([prefix, z], dim=1)  # (B, L + K, D)
         return prefix
 
-    def _hook(self, z: torch.Tensor | None) -> Hook | None:
+    def _hook(self, z: torch.Tensor | None, pos: torch.Tensor | None = None, *, cached: bool = False) -> Hook | None:
+        """Adapters after their layers; ``pos`` (B, N, 3) are the positions of the rows ``h`` holds.
+
+        With ``cached`` (token-by-token decoding) each adapter's keys/values of ``Z`` are computed once, and
+        ``pos`` may be replaced between calls through ``hook.pos``.
+        """
         if z is None or len(self.adapters) == 0:
             return None
+        token_pos = self.resampler.token_positions()
+        kv = {key: ad.attn.context_kv(z) for key, ad in self.adapters.items()} if cached else {}
 
         def hook(i: int, h: torch.Tensor) -> torch.Tensor:
             key = str(i)
-            return self.adapters[key](h, z) if key in self.adapters else h
-
-        return hook
-
-    def _decoding_hook(self, z: torch.Tensor | None) -> Hook | None:
-        """`_hook` for KV-cache decoding: each adapter's keys/values of ``Z`` are computed once, not per token."""
-        if z is None or len(self.adapters) == 0:
-            return None
-        kv = {}
-        for key, ad in self.adapters.items():
-            k, v = ad.attn.to_kv(z).chunk(2, dim=-1)  # (B, K, D) each
-            heads = ad.attn.heads
-            kv[key] = tuple(t.view(t.shape[0], t.shape[1], heads, -1).transpose(1, 2) for t in (k, v))  # (B, H, K, d)
-
-        def hook(i: int, h: torch.Tensor) -> torch.Tensor:
-            key = str(i)
-            if key not in kv:
+            if key not in self.adapters:
                 return h
-            ad = self.adapters[key]
-            B, N, D = h.shape
-            q = ad.attn.to_q(ad.norm(h)).view(B, N, ad.attn.heads, -1).transpose(1, 2)  # (B, H, N, d)
-            att = F.scaled_dot_product_attention(q, *kv[key]).transpose(1, 2).reshape(B, N, D)
-            h = h + ad.alpha.tanh() * ad.attn.to_out(att)  # the same update as GatedAdapter.forward
-            return h + ad.beta.tanh() * ad.ff(h)
+            return self.adapters[key](h, z, hook.pos, token_pos, kv=kv.get(key), cover=hook.cover)
 
+        hook.pos = pos
+        hook.cover = None if pos is None else self._coverage(pos)[0]
         return hook
+
+    def _coverage(
+        self, pos: torch.Tensor, state: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """Coverage of the resampled tokens after each row of ``pos`` (B, N, 3), continuing from ``state`` (B, K).
+
+        Returns:
+            ``cover`` (B, N, K) and the new state (B, K), or ``(None, None)`` without ``coverage``.
+        """
+        if self.log_cover_sigma is None:
+            return None, None
+        d2 = sq_dist(pos[..., :2], self.resampler.token_positions())  # (B, N, K)
+        kern = torch.exp(-d2 / (2 * self.log_cover_sigma.exp() ** 2))
+        cover = (kern * pos[..., 2:3]).cummax(dim=1).values  # (B, N, K): visible anchors only
+        if state is not None:
+            cover = torch.maximum(cover, state[:, None])
+        return cover, cover[:, -1]
+
+    def _positions(self, prefix_len: int, anchor_pos: torch.Tensor | None) -> torch.Tensor | None:
+        """(B, P + T, 3) query positions: none (zeros) on the prefix, the anchors' on the tokens."""
+        if anchor_pos is None or not self.config.spatial:
+            return None
+        B = anchor_pos.shape[0]
+        return torch.cat([anchor_pos.new_zeros(B, prefix_len, 3), anchor_pos], dim=1)
 
     # ------------------------------------------------------------------------------------- training
 
     def forward(
-        self, shape_latents: torch.Tensor, tokens: torch.Tensor, prompt_tokens: torch.Tensor | None = None
+        self,
+        shape_latents: torch.Tensor,
+        tokens: torch.Tensor,
+        prompt_tokens: torch.Tensor | None = None,
+        anchor_pos: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Teacher-forced logits.
 
@@ -192,6 +248,8 @@ class SkeletonGenerator(nn.Module):
             shape_latents: (B, L, Ds) shape latents F_G.
             tokens: (B, T) input tokens (BOS …), PAD at the end.
             prompt_tokens: (B, M, media_dim) E_vis tokens, or None for the backbone alone.
+            anchor_pos: (B, T, 3) ``(u, v, visible)`` of each token's anchor in the prompt view (spatial
+                models; without it their adapters attend by content alone).
 
         Returns:
             (B, T, V) logits; position t predicts token t + 1.
@@ -199,14 +257,22 @@ class SkeletonGenerator(nn.Module):
         z = None if prompt_tokens is None else self.encode_prompt(prompt_tokens, shape_latents)
         prefix = self._prefix(shape_latents, z)
         x = torch.cat([prefix, self.backbone.embed_tokens(tokens)], dim=1)  # (B, P + T, D)
-        h = self.backbone.run(x, hook=self._hook(z))
+        h = self.backbone.run(x, hook=self._hook(z, self._positions(prefix.shape[1], anchor_pos)))
         return self.backbone.logits(h[:, prefix.shape[1] :])
 
     def loss(
-        self, shape_latents: torch.Tensor, tokens: torch.Tensor, prompt_tokens: torch.Tensor | None = None
+        self,
+        shape_latents: torch.Tensor,
+        tokens: torch.Tensor,
+        prompt_tokens: torch.Tensor | None = None,
+        anchor_pos: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Next-token cross-entropy of full sequences (B, T) ``[BOS … EOS PAD…]``, PAD ignored."""
-        logits = self.forward(shape_latents, tokens[:, :-1], prompt_tokens)
+        """Next-token cross-entropy of full sequences (B, T) ``[BOS … EOS PAD…]``, PAD ignored.
+
+        ``anchor_pos`` (B, T, 3) is aligned with ``tokens`` (see `forward`).
+        """
+        pos = None if anchor_pos is None else anchor_pos[:, :-1]
+        logits = self.forward(shape_latents, tokens[:, :-1], prompt_tokens, pos)
         return next_token_loss(logits, tokens[:, 1:], self.config.backbone.pad_id)
 
     # ------------------------------------------------------------------------------------- decoding
@@ -224,6 +290,7 @@ class SkeletonGenerator(nn.Module):
         seed: int = 0,
         max_joints: int | None = None,
         use_cache: bool = True,
+        project: Projector | None = None,
     ) -> list[int]:
         """Decode one token sequence ``[BOS, …, EOS]``; see `generate` for the arguments."""
         if shape_latents.ndim == 2:
@@ -244,13 +311,28 @@ class SkeletonGenerator(nn.Module):
                 f"The backbone's vocabulary ({b.vocab_size}) is not the tokenizer's ({len(grammar.mask())})."
             )
         gen = torch.Generator().manual_seed(int(seed))  # CPU: the same seed gives the same skeleton anywhere
+        spatial = self.config.spatial and prompt_tokens is not None and len(self.adapters) > 0
+        if spatial and project is None:
+            raise RigError("A spatial skeleton generator needs the prompt view's projection (project=...).")
+        tracker, anchors = AnchorTracker(), []  # anchors: (u, v, visible) of each token so far
+
+        def add_anchor(tok: int) -> torch.Tensor:
+            p = tracker.step(tok)
+            row = np.zeros(3, np.float32) if p is None else np.asarray(project(p[None]), np.float32).reshape(3)
+            anchors.append(torch.from_numpy(row))
+            return torch.stack(anchors[-1:] if use_cache else anchors)[None]  # (1, n, 3)
 
         z = None if prompt_tokens is None else self.encode_prompt(prompt_tokens, shape_latents)
         prefix = self._prefix(shape_latents, z)
-        hook = self._decoding_hook(z) if use_cache else self._hook(z)
+        P = prefix.shape[1]
+        hook = self._hook(z, cached=use_cache)
         caches = [{} for _ in self.backbone.blocks] if use_cache else None
         tokens = [b.bos_id]
         grammar.step(b.bos_id)
+        cover_state = None
+        if spatial:
+            hook.pos = self._positions(P, add_anchor(b.bos_id).to(prefix))
+            hook.cover, cover_state = self._coverage(hook.pos)
         x = torch.cat([prefix, self.backbone.embed_tokens(torch.tensor([tokens], device=prefix.device))], dim=1)
         h = self.backbone.run(x, caches=caches, hook=hook)[0, -1]  # (D,)
         seen: dict[tuple[int, int], list[int]] = {}  # (x, y) bins of complete joints → their z bins
@@ -278,6 +360,10 @@ class SkeletonGenerator(nn.Module):
                 return tokens
             if len(tokens) >= b.max_tokens:
                 raise RigError(f"Skeleton decoding ran past max_tokens={b.max_tokens} without closing the tree.")
+            if spatial:
+                pos = add_anchor(tok).to(prefix)
+                hook.pos = pos if use_cache else self._positions(P, pos)
+                hook.cover, cover_state = self._coverage(hook.pos, cover_state if use_cache else None)
             if use_cache:
                 x = self.backbone.embed_tokens(torch.tensor([[tok]], device=prefix.device), len(tokens) - 1)
                 h = self.backbone.run(x, caches=caches, hook=hook)[0, -1]
@@ -297,6 +383,7 @@ class SkeletonGenerator(nn.Module):
         seed: int = 0,
         max_joints: int | None = None,
         use_cache: bool = True,
+        project: Projector | None = None,
     ) -> Skeleton:
         """Generate a skeleton in the [-1, 1] frame.
 
@@ -311,6 +398,9 @@ class SkeletonGenerator(nn.Module):
             seed: seeds a private CPU `torch.Generator`; the same seed gives the same skeleton.
             max_joints: joint budget; at the budget the tree is closed with EOS.
             use_cache: KV-cache decoding (default); False recomputes the full sequence every step.
+            project: ``(N, 3) points -> (N, 3) (u, v, visible)`` in the prompt's view (for instance
+                `viprig.prompts.positions.view_positions` bound to the view); required by a ``spatial``
+                model with a prompt.
 
         Returns:
             A valid `Skeleton` (joints numbered in sequence order, root 0).
@@ -328,6 +418,7 @@ class SkeletonGenerator(nn.Module):
             seed=seed,
             max_joints=max_joints,
             use_cache=use_cache,
+            project=project,
         )
         return SkeletonTokenizer(max_joints or MAX_JOINTS).decode(tokens)
 

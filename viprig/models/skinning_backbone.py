@@ -196,9 +196,7 @@ class JPCALayer(nn.Module):
         denom = torch.zeros_like(m)
         acc = torch.zeros_like(q)  # (B, H, J, d)
         for f_p in point_chunks:
-            k, v = self.j2p.to_kv(self.p_ctx_norm(f_p)).chunk(2, dim=-1)
-            k = k.view(B, -1, H, q.shape[-1]).transpose(1, 2)  # (B, H, n, d)
-            v = v.view(B, -1, H, q.shape[-1]).transpose(1, 2)
+            k, v = self.j2p.context_kv(self.p_ctx_norm(f_p))  # (B, H, n, d)
             s = q @ k.transpose(-1, -2)  # (B, H, J, n)
             m_new = torch.maximum(m, s.amax(-1, keepdim=True))
             p = torch.exp(s - m_new)

@@ -18,6 +18,13 @@ vertex projections, visible when the vertex is a corner of a face seen in some p
 projections with the interior depth rule of `View.project`); see `viprig.models.adapters`. The adapters
 are still zero-gated (identity at init) and still the only trainable part besides ``R_skin``. Configs
 written before this field existed load with ``spatial=False``, the paper's global version.
+
+**Pixel read (a further deviation, ``pixel_read=True`` with ``spatial``).** The frozen `E_vis` spreads a
+local repaint over every patch token (about a third of the in-patch change reaches the others), so a
+local edit cannot stay local through the tokens alone. With ``pixel_read`` each query's position row
+also carries the prompt's colour at its own pixel, ``(u, v, visible, r, g, b)``
+(`viprig.prompts.positions.with_pixels`; black for hidden points), embedded with its position. The
+painting at a point thus reaches that point directly, through the same zero-gated adapters.
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .adapters import GatedAdapter, PerceiverResampler, SpatialQuery
+from .adapters import PIXEL_POS_DIM, POS_DIM, GatedAdapter, PerceiverResampler, SpatialQuery
 from .layers import Attention
 from .skinning_backbone import Injection, SkinningBackbone, SkinningBackboneConfig, joint_hops, joint_inputs
 
@@ -60,6 +67,7 @@ class SkinningPredictorConfig:
         spatial: give the resampler and every adapter query image positions (module docstring); False
             is the paper's version (and what configs without this field load as).
         pos_freqs: Fourier octaves of the position encodings (spatial only).
+        pixel_read: position rows also carry the prompt's colour at the point (module docstring; spatial only).
     """
 
     backbone: SkinningBackboneConfig = field(default_factory=SkinningBackboneConfig)
@@ -73,6 +81,12 @@ class SkinningPredictorConfig:
     gamma_hidden: int = 64
     spatial: bool = False
     pos_freqs: int = 4
+    pixel_read: bool = False
+
+    @property
+    def pos_dim(self) -> int:
+        """Columns of the position rows the model reads: 3, or 6 with ``pixel_read``."""
+        return PIXEL_POS_DIM if self.pixel_read else POS_DIM
 
 
 class GammaHead(nn.Module):
@@ -83,15 +97,16 @@ class GammaHead(nn.Module):
     """
 
     def __init__(
-        self, *, dim: int, prompt_dim: int, hidden: int, heads: int, spatial: bool = False, pos_freqs: int = 4
-    ) -> None:
+        self, *, dim: int, prompt_dim: int, hidden: int, heads: int, spatial: bool = False, pos_freqs: int = 4,
+        pos_dim: int = POS_DIM,
+    ) -> None:  # fmt: skip
         super().__init__()
         self.norm = nn.LayerNorm(dim)
         self.attn = Attention(dim=dim, heads=heads, context_dim=prompt_dim)
         self.mlp = nn.Sequential(nn.Linear(2 * dim, hidden), nn.GELU(), nn.Linear(hidden, 1))
         nn.init.zeros_(self.mlp[-1].weight)
         nn.init.zeros_(self.mlp[-1].bias)
-        self.spatial = SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs) if spatial else None
+        self.spatial = SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs, pos_dim=pos_dim) if spatial else None
 
     def forward(
         self, h: torch.Tensor, z: torch.Tensor, pos: torch.Tensor | None = None, token_pos: torch.Tensor | None = None
@@ -118,6 +133,8 @@ class SkinningPredictor(nn.Module):
         cfg = config
         if cfg.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}; got {cfg.variant!r}")
+        if cfg.pixel_read and not cfg.spatial:
+            raise ValueError("pixel_read needs spatial=True (the colour rides on the position rows)")
         self.config = cfg
         d = cfg.backbone.dim
         self.backbone = SkinningBackbone(cfg.backbone)
@@ -134,6 +151,7 @@ class SkinningPredictor(nn.Module):
                     ff_mult=cfg.adapter_ff_mult,
                     spatial=cfg.spatial,
                     pos_freqs=cfg.pos_freqs,
+                    pos_dim=cfg.pos_dim,
                 )  # fmt: skip
                 for name in _VARIANT_ADAPTERS[cfg.variant]
             }
@@ -146,6 +164,7 @@ class SkinningPredictor(nn.Module):
                 heads=cfg.heads,
                 spatial=cfg.spatial,
                 pos_freqs=cfg.pos_freqs,
+                pos_dim=cfg.pos_dim,
             )  # fmt: skip
             if cfg.variant == "explicit"
             else None
@@ -268,7 +287,8 @@ def predict_weights(
             on vertex density or count.
         prune: zero entries below ``prune · rowmax`` and renormalize (0 = raw softmax).
         positions: ``(vertex_pos (V, 3), joint_pos (J, 3))`` from `prompt_positions` for the view the
-            prompt was drawn in (a ``spatial`` model needs them to tell which paint is whose).
+            prompt was drawn in (a ``spatial`` model needs them to tell which paint is whose); 6 columns
+            for a ``pixel_read`` model (`with_pixels`).
 
     Returns:
         (V, J) float32 weights, rows summing to 1.

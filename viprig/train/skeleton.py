@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+from tqdm.auto import tqdm
 
 from ..hub import config_to_dict, load_pretrained, save_pretrained
 from ..models.sampling import surface_features
@@ -29,6 +30,7 @@ from ..tokenizer import PAD, SkeletonTokenizer
 from .loop import Dist, TrainConfig, barrier, fit, hardware, init_distributed, job_config, seed_everything_for_job
 
 PromptFn = Callable[[object, list[int]], torch.Tensor]  # (sample, seeds) -> (P, 3, H, W) float in [0, 1]
+ViewFn = Callable[[object], object]  # sample -> the `View` its prompts are drawn in
 
 
 @dataclass
@@ -149,14 +151,20 @@ def image_tensor(img) -> torch.Tensor:
     return torch.from_numpy(arr[..., :3].astype(np.float32) / 255.0).permute(2, 0, 1).contiguous()
 
 
+def default_prompt_view(sample):
+    """The view a training prompt is drawn in: `select_view` for the target variant (as the benchmark does)."""
+    from ..view import select_view
+
+    return select_view(sample.mesh, sample.skeleton)[0]
+
+
 def default_skeleton_prompt(sample, seeds: list[int]) -> torch.Tensor:
     """The training prompts: the target variant's skeleton drawn over its selected view, one per perturbation seed."""
     from ..prompts import skeleton_prompt
     from ..render import render_buffers
-    from ..view import select_view
 
     mesh = sample.mesh
-    view, _ = select_view(mesh, sample.skeleton)
+    view = default_prompt_view(sample)
     buffers = render_buffers(mesh, view)  # render once, draw every perturbation on it
     imgs = [skeleton_prompt(mesh, sample.skeleton, view, s, buffers=buffers) for s in seeds]
     return torch.stack([image_tensor(im) for im in imgs])
@@ -223,8 +231,10 @@ class AdapterLoss(nn.Module):
         super().__init__()
         self.generator = generator
 
-    def forward(self, latents: torch.Tensor, tokens: torch.Tensor, prompt: torch.Tensor) -> torch.Tensor:
-        return self.generator.loss(latents, tokens, prompt)
+    def forward(
+        self, latents: torch.Tensor, tokens: torch.Tensor, prompt: torch.Tensor, anchors: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        return self.generator.loss(latents, tokens, prompt, anchors)
 
 
 def build_generator(job: SkeletonAdaptersJob, backbone: SkeletonBackbone, media_dim: int) -> SkeletonGenerator:
@@ -247,15 +257,27 @@ def adapter_features(
     seed: int,
     prompt_fn: PromptFn = default_skeleton_prompt,
     batch_size: int = 8,
+    seqs: Sequence[torch.Tensor] | None = None,
+    view_fn: ViewFn = default_prompt_view,
 ) -> dict[str, torch.Tensor]:
-    """Frozen outputs computed once: shape latents (S, L, Ds) and E_vis tokens (S, P, M, C)."""
+    """Frozen outputs computed once: shape latents (S, L, Ds), E_vis tokens (S, P, M, C) and, when the
+    token sequences ``seqs`` are given (spatial models), their anchors' positions in the prompt view
+    (S, T_max, 3), from ``view_fn`` (which must return the view ``prompt_fn`` draws in)."""
+    from ..prompts.positions import anchor_positions
+
     points = point_features(samples, num_points, seed)
     latents = torch.cat([backbone.encode_shape(points[i : i + batch_size]) for i in range(0, len(points), batch_size)])
     prompts = []
-    for i, s in enumerate(samples):
+    for i, s in enumerate(tqdm(samples, desc="skeletal prompts", leave=False)):
         seeds = [seed * 1_000_003 + i * prompts_per_sample + k for k in range(prompts_per_sample)]
         prompts.append(visual.encode(prompt_fn(s, seeds)))  # (P, M, C)
-    return {"latents": latents, "prompts": torch.stack(prompts)}
+    out = {"latents": latents, "prompts": torch.stack(prompts)}
+    if seqs is not None:
+        anchors = torch.zeros(len(samples), max(len(t) for t in seqs), 3)
+        for i, (s, t) in enumerate(zip(samples, seqs, strict=True)):
+            anchors[i, : len(t)] = torch.from_numpy(anchor_positions(view_fn(s), t.tolist()))
+        out["anchors"] = anchors
+    return out
 
 
 def train_adapters(
@@ -265,6 +287,7 @@ def train_adapters(
     resume: bool = False,
     d: Dist | None = None,
     prompt_fn: PromptFn = default_skeleton_prompt,
+    view_fn: ViewFn = default_prompt_view,
 ) -> dict:
     """Train `R_skel` + adapters on a frozen backbone and save the whole generator to ``job.out``.
 
@@ -274,6 +297,7 @@ def train_adapters(
         resume: continue from ``job.out/checkpoint.pt`` (features are re-read from ``features.pt``).
         d: distributed context (default: from the environment).
         prompt_fn: ``(sample, seeds) -> (P, 3, H, W)`` prompt images; the default renders skeletal prompts.
+        view_fn: ``sample -> View`` the prompts are drawn in (read by ``spatial`` models only).
 
     Returns:
         The training summary of `fit` plus ``num_examples``.
@@ -288,28 +312,29 @@ def train_adapters(
     kept = [samples[i] for i in keep]
     cache = Path(job.out) / "features.pt"
     stamp = {"backbone": str(job.backbone), "visual": str(job.visual), "data": str(job.data), "n": len(kept),
-             "seed": job.train.seed, "prompts": job.prompts_per_sample}  # fmt: skip
+             "seed": job.train.seed, "prompts": job.prompts_per_sample, "spatial": gen.config.spatial}  # fmt: skip
     if d.main:
         cached = torch.load(cache, weights_only=False) if cache.is_file() else None
         if cached is None or cached["stamp"] != stamp:
             feats = adapter_features(
                 kept, backbone, visual, num_points=backbone.config.shape.num_points,
                 prompts_per_sample=job.prompts_per_sample, seed=job.train.seed, prompt_fn=prompt_fn,
+                seqs=seqs if gen.config.spatial else None, view_fn=view_fn,
             )  # fmt: skip
             cache.parent.mkdir(parents=True, exist_ok=True)
             torch.save({"stamp": stamp, **feats}, cache)
     barrier(d)
     feats = torch.load(cache, weights_only=False)
-    latents, prompts, P = feats["latents"], feats["prompts"], job.prompts_per_sample
+    latents, prompts, anchors, P = feats["latents"], feats["prompts"], feats.get("anchors"), job.prompts_per_sample
     prepare_s = time.perf_counter() - t_prep
 
     def make_batch(idx: list[int]) -> dict[str, torch.Tensor]:
         s = [i // P for i in idx]  # example = (sample, prompt variant)
-        return {
-            "latents": latents[s],
-            "tokens": pad_tokens([seqs[i] for i in s], backbone.config.pad_id),
-            "prompt": prompts[s, [i % P for i in idx]],
-        }
+        tokens = pad_tokens([seqs[i] for i in s], backbone.config.pad_id)
+        batch = {"latents": latents[s], "tokens": tokens, "prompt": prompts[s, [i % P for i in idx]]}
+        if anchors is not None:
+            batch["anchors"] = anchors[s, : tokens.shape[1]]
+        return batch
 
     summary = fit(
         AdapterLoss(gen), gen.trainable_parameters(), make_batch, len(kept) * P, job.train, job.out,

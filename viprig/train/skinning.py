@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+from tqdm.auto import tqdm
 
 from ..hub import config_to_dict, load_pretrained, save_pretrained
 from ..models.sampling import surface_features
@@ -356,14 +357,17 @@ def adapter_features(
 
     Returns:
         ``{"f_p": [(N, D) float16], "f_j": [(J, D)], "target": [(N, J)], "point_pos": [(N, 3)],
-        "joint_pos": [(J, 3)], "regions": [(R, N) bool], "prompts": (S, P + R, M, C)}``.
+        "joint_pos": [(J, 3)], "point_rgb": [(P + R, N, 3) float16], "joint_rgb": [(P + R, J, 3)],
+        "regions": [(R, N) bool], "prompts": (S, P + R, M, C)}``; the ``rgb`` entries are each prompt's
+        colour under the point (`with_pixels`), read by ``pixel_read`` models.
     """
-    from ..prompts.positions import prompt_positions
+    from ..prompts.positions import prompt_positions, with_pixels
 
     ex = SkinExamples(samples, num_points, 1, seed)
-    out = {k: [] for k in ("f_p", "f_j", "target", "point_pos", "joint_pos", "regions", "prompts")}
+    keys = ("f_p", "f_j", "target", "point_pos", "joint_pos", "point_rgb", "joint_rgb", "regions", "prompts")
+    out = {k: [] for k in keys}
     P, R = prompts_per_sample, repaints_per_sample
-    for i, s in enumerate(samples):
+    for i, s in enumerate(tqdm(samples, desc="skinning features and prompts", leave=False)):
         _, verts = ex.vertex_subset(i)
         jb = ex.joint_batch([i])
         surf = surface_features(s.mesh, backbone.config.shape.num_points, seed * _SEED_MIX + i)
@@ -386,6 +390,9 @@ def adapter_features(
             images, regions = prompt_fn(s, view, seeds, repaint_seeds)
         regions = np.zeros((R, len(ex.points[i])), bool) if regions is None else np.asarray(regions, bool)
         out["regions"].append(torch.from_numpy(regions.reshape(R, len(ex.points[i]))[:, verts]))
+        for key, pos in (("point_rgb", vpos[verts]), ("joint_rgb", jpos)):
+            rgb = np.stack([with_pixels(pos, im)[:, 3:] for im in images])  # (P + R, n, 3)
+            out[key].append(torch.from_numpy(rgb).half())
         out["prompts"].append(visual.encode(images))  # (P + R, M, C)
     out["prompts"] = torch.stack(out["prompts"])
     return out
@@ -426,7 +433,7 @@ def train_adapters(
     cache = Path(job.out) / "features.pt"
     stamp = {"backbone": str(job.backbone), "visual": str(job.visual), "data": str(job.data), "n": len(samples),
              "seed": job.train.seed, "prompts": job.prompts_per_sample, "points": job.num_points,
-             "repaints": job.repaints_per_sample, "format": 2}  # fmt: skip
+             "repaints": job.repaints_per_sample, "format": 3}  # fmt: skip
     if d.main:
         cached = torch.load(cache, weights_only=False) if cache.is_file() else None
         if cached is None or cached["stamp"] != stamp:
@@ -439,7 +446,7 @@ def train_adapters(
     barrier(d)
     feats = torch.load(cache, weights_only=False)
     P, R = job.prompts_per_sample, job.repaints_per_sample
-    spatial = pred.config.spatial
+    spatial, pixel_read = pred.config.spatial, pred.config.pixel_read
 
     N = job.num_points
     n_step = job.points_per_step if 0 < job.points_per_step < N else N
@@ -453,7 +460,7 @@ def train_adapters(
         f_j = torch.zeros(B, J, D)
         mask = torch.zeros(B, J, dtype=torch.bool)
         target = torch.zeros(B, n_step, J)
-        joint_pos = torch.zeros(B, J, 3)
+        joint_pos = torch.zeros(B, J, pred.config.pos_dim)
         weight = torch.ones(B, n_step)
         for b, (s, k) in enumerate(picks):
             n = len(feats["f_j"][s])
@@ -463,7 +470,9 @@ def train_adapters(
                 q = sharpen_rows(q, region)
                 weight[b, region] = job.repaint_weight
             f_j[b, :n], mask[b, :n], target[b, :, :n] = feats["f_j"][s], True, q
-            joint_pos[b, :n] = feats["joint_pos"][s]
+            joint_pos[b, :n, :3] = feats["joint_pos"][s]
+            if pixel_read:
+                joint_pos[b, :n, 3:] = feats["joint_rgb"][s][k].float()
         batch = {
             "f_p": torch.stack([feats["f_p"][s][sel] for s in sids]).float(),
             "f_j": f_j,
@@ -473,6 +482,9 @@ def train_adapters(
         }
         if spatial:
             batch["point_pos"] = torch.stack([feats["point_pos"][s][sel] for s in sids])
+            if pixel_read:
+                rgb = torch.stack([feats["point_rgb"][s][k][sel] for s, k in picks]).float()
+                batch["point_pos"] = torch.cat([batch["point_pos"], rgb], -1)  # (B, n, 6)
             batch["joint_pos"] = joint_pos
         if job.repaint_weight != 1.0:
             batch["point_weight"] = weight
