@@ -379,14 +379,6 @@ def test_sharpen_rows_and_local_repaint():
     assert sharpen_rows(q, torch.zeros(3, dtype=torch.bool)) is q
 
 
-def test_old_style_prompt_functions_are_recognized():
-    from viprig.train.rigidity_prompts import default_rigidity_prompt, default_rigidity_prompts
-    from viprig.train.skinning import _legacy
-
-    assert _legacy(default_rigidity_prompt) and _legacy(lambda s, seeds: None)
-    assert not _legacy(default_rigidity_prompts) and not _legacy(lambda s, view, seeds, repaint_seeds: None)
-
-
 def _with_rgb(pos: dict, seed: int = 2) -> dict:
     g = torch.Generator().manual_seed(seed)
     return {k: torch.cat([v, torch.rand(*v.shape[:2], 3, generator=g) * v[..., 2:3]], -1) for k, v in pos.items()}

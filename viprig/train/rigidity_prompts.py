@@ -21,14 +21,6 @@ def default_view(sample):
     return select_view(sample.mesh, sample.skeleton)[0]
 
 
-def default_rigidity_prompt(sample, seeds: list[int]) -> torch.Tensor:
-    """The sample's own GT rigidity map over its selected view, one per perturbation seed: (P, 3, S, S).
-
-    The single-purpose prompt function of earlier versions, still accepted as ``prompt_fn`` (see `train_adapters`).
-    """
-    return default_rigidity_prompts(sample, default_view(sample), seeds, [])[0]
-
-
 def default_rigidity_prompts(
     sample, view, seeds: list[int], repaint_seeds: list[int]
 ) -> tuple[torch.Tensor, np.ndarray]:

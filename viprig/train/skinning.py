@@ -41,7 +41,6 @@ from ..models.skinning_predictor import SkinningPredictor, SkinningPredictorConf
 from ..models.visual_encoder import VisualEncoder
 from .loop import Dist, TrainConfig, barrier, fit, init_distributed, job_config, seed_everything_for_job
 from .rigidity_prompts import (
-    default_rigidity_prompt,  # noqa: F401  (notebook 05 imports it from here)
     default_rigidity_prompts,
     default_view,
     sharpen_rows,
@@ -329,17 +328,6 @@ def build_predictor(job: SkinningAdaptersJob, backbone: SkinningBackbone) -> Ski
     return pred
 
 
-def _legacy(prompt_fn: Callable) -> bool:
-    """True for an old-style ``(sample, seeds) -> images`` prompt function."""
-    import inspect
-
-    try:
-        params = inspect.signature(prompt_fn).parameters.values()
-    except (TypeError, ValueError):
-        return False
-    return sum(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in params) == 2
-
-
 @torch.no_grad()
 def adapter_features(
     samples: Sequence,
@@ -382,12 +370,7 @@ def adapter_features(
         out["joint_pos"].append(torch.from_numpy(jpos))
         base = seed * _SEED_MIX + i * (P + R)
         seeds, repaint_seeds = [base + k for k in range(P)], [base + P + k for k in range(R)]
-        if _legacy(prompt_fn):  # (sample, seeds) -> GT prompts only; the repaints come from the default
-            rep, regions = default_rigidity_prompts(s, view, [], repaint_seeds) if R else (None, None)
-            images = prompt_fn(s, seeds)
-            images = images if rep is None else torch.cat([images, rep.to(images.dtype)])
-        else:
-            images, regions = prompt_fn(s, view, seeds, repaint_seeds)
+        images, regions = prompt_fn(s, view, seeds, repaint_seeds)
         regions = np.zeros((R, len(ex.points[i])), bool) if regions is None else np.asarray(regions, bool)
         out["regions"].append(torch.from_numpy(regions.reshape(R, len(ex.points[i]))[:, verts]))
         for key, pos in (("point_rgb", vpos[verts]), ("joint_rgb", jpos)):
@@ -415,9 +398,7 @@ def train_adapters(
         resume: continue from ``job.out/checkpoint.pt`` (features are re-read from ``features.pt``).
         d: distributed context (default: from the environment).
         prompt_fn: ``(sample, view, seeds, repaint_seeds) -> (images, regions)`` (see `PromptFn`); the
-            default renders GT rigidity maps and local rigid repaints (`default_rigidity_prompts`). An
-            old-style ``(sample, seeds) -> images`` function is accepted too: it makes the GT prompts and
-            `default_rigidity_prompts` the repaints.
+            default renders GT rigidity maps and local rigid repaints (`default_rigidity_prompts`).
         view_fn: ``sample -> View`` the prompts are drawn in (default: `default_view`).
 
     Returns:
