@@ -31,11 +31,11 @@ def prompt_positions(mesh, skeleton, view, buffers=None) -> tuple[np.ndarray, np
     verts = np.asarray(mesh.vertices, np.float64)
     uv, _ = view._project_raw(verts)
     seen = buffers.visible_vertices(mesh.faces, len(verts))
-    vpos = np.concatenate([uv / view.size * 2 - 1, seen[:, None]], 1).astype(np.float32)
+    vpos = _rows(uv, seen, view.size)
     if skeleton is None:
         return vpos, np.zeros((0, 3), np.float32)
     juv, _, jvis = view.project(np.asarray(skeleton.joints, np.float64), buffers)
-    jpos = np.concatenate([juv / view.size * 2 - 1, jvis[:, None]], 1).astype(np.float32)
+    jpos = _rows(juv, jvis, view.size)
     return vpos, jpos
 
 
@@ -52,7 +52,7 @@ def view_positions(view, points: np.ndarray) -> np.ndarray:
         (N, 3) float32.
     """
     uv, _, vis = view.project(np.asarray(points, np.float64).reshape(-1, 3))
-    return np.concatenate([uv / view.size * 2 - 1, vis[:, None]], 1).astype(np.float32)
+    return _rows(uv, vis, view.size)
 
 
 def anchor_positions(view, tokens) -> np.ndarray:
@@ -99,3 +99,8 @@ def with_pixels(pos: np.ndarray, image) -> np.ndarray:
     y = np.clip(np.floor((pos[:, 1] + 1) / 2 * H), 0, H - 1).astype(np.int64)
     rgb = arr[y, x] * (pos[:, 2:3] > 0)
     return np.concatenate([pos, rgb], 1).astype(np.float32)
+
+
+def _rows(uv: np.ndarray, visible: np.ndarray, size: int) -> np.ndarray:
+    """Pixel coordinates (N, 2) and flags (N,) → ``(u, v, visible)`` rows, u and v scaled to [-1, 1]."""
+    return np.concatenate([uv / size * 2 - 1, visible[:, None]], 1).astype(np.float32)
