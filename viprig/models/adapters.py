@@ -177,6 +177,7 @@ class GatedAdapter(nn.Module):
         self.alpha = nn.Parameter(torch.zeros(1))
         self.beta = nn.Parameter(torch.zeros(1))
         self.spatial = SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs, pos_dim=pos_dim) if spatial else None
+        self.coverage = coverage
         if coverage:
             self.cover_logit = nn.Parameter(torch.zeros(heads))  # λ_h
             self.cover_value = nn.Parameter(torch.zeros(heads, dim // heads))  # e_h
@@ -200,7 +201,7 @@ class GatedAdapter(nn.Module):
         q, bias = self.norm(h), None
         if self.spatial is not None:
             q, bias = self.spatial.query(q, pos, token_pos)
-        if cover is not None and hasattr(self, "cover_logit"):
+        if cover is not None and self.coverage:
             att = self._covered_attention(q, z, bias, kv, cover)
         else:
             att = self.attn(q, z, bias=bias, kv=kv)

@@ -142,30 +142,17 @@ class SkinningPredictor(nn.Module):
             dim=cfg.prompt_dim, media_dim=cfg.vis_dim, num_queries=cfg.num_queries, depth=cfg.resampler_depth,
             heads=cfg.heads, spatial=cfg.spatial, pos_freqs=cfg.pos_freqs,
         )  # fmt: skip
+        where = {"spatial": cfg.spatial, "pos_freqs": cfg.pos_freqs, "pos_dim": cfg.pos_dim}  # the query positions
         self.adapters = nn.ModuleDict(
             {
                 name: GatedAdapter(
-                    dim=d,
-                    context_dim=cfg.prompt_dim,
-                    heads=cfg.heads,
-                    ff_mult=cfg.adapter_ff_mult,
-                    spatial=cfg.spatial,
-                    pos_freqs=cfg.pos_freqs,
-                    pos_dim=cfg.pos_dim,
-                )  # fmt: skip
+                    dim=d, context_dim=cfg.prompt_dim, heads=cfg.heads, ff_mult=cfg.adapter_ff_mult, **where
+                )
                 for name in _VARIANT_ADAPTERS[cfg.variant]
             }
         )
         self.gamma_head = (
-            GammaHead(
-                dim=d,
-                prompt_dim=cfg.prompt_dim,
-                hidden=cfg.gamma_hidden,
-                heads=cfg.heads,
-                spatial=cfg.spatial,
-                pos_freqs=cfg.pos_freqs,
-                pos_dim=cfg.pos_dim,
-            )  # fmt: skip
+            GammaHead(dim=d, prompt_dim=cfg.prompt_dim, hidden=cfg.gamma_hidden, heads=cfg.heads, **where)
             if cfg.variant == "explicit"
             else None
         )
