@@ -33,11 +33,13 @@ def test_skinning_harness_scores_ground_truth_perfectly():
     cases = [c.prepare() for c in synth_cases("test", 1)]
     res = bench_skinning.evaluate({"oracle": lambda c: c.weights}, cases, "t")["oracle"]
     assert res["precision"] == 1.0 and res["recall"] == 1.0 and res["l1"] == 0.0
-    region, prompt = bench_skinning.repaint_rigid(cases[0], cases[0].weights)
-    assert region.any() and prompt.size == (cases[0].view.size,) * 2
-    # the repainted prompt is red inside the region's pixels: more red than the original prompt
-    red = lambda im: (np.abs(np.asarray(im, int) - [255, 0, 0]).max(-1) < 80).sum()  # noqa: E731
-    assert red(prompt) > red(cases[0].rigidity_prompt)
+    region, before, after = bench_skinning.repaint_rigid(cases[0], cases[0].weights)
+    assert region.any() and before.size == after.size == (cases[0].view.size,) * 2
+    # the repaint turns pixels red and touches nothing else: every changed pixel is red afterwards
+    a, b = np.asarray(before, int), np.asarray(after, int)
+    changed = np.abs(a - b).max(-1) > 0
+    red = (b[..., 0] > 100) & (b[..., 1:] == 0).all(-1)  # red paint, shaded
+    assert changed.sum() > 20 and red[changed].all()
 
 
 def test_report_round_trip(tmp_path):

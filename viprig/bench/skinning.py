@@ -39,11 +39,16 @@ def table(results: dict[str, dict]) -> dict:
     return {"columns": ["method", "precision", "recall", "L1", "failures", "n", "s / mesh"], "rows": rows}
 
 
-def repaint_rigid(case: Case, weights: np.ndarray) -> tuple[np.ndarray, object]:
+def repaint_rigid(case: Case, weights: np.ndarray) -> tuple[np.ndarray, object, object]:
     """The edit of the edit-locality test: repaint the region of the most blended joint as rigid.
 
-    The region is the vertices whose strongest influence is that joint and that are transitional or
-    flexible in the current map, seen in the case's view. Returns (region mask (V,), new prompt image).
+    As in the paper's result-guided editing, the map being edited is the rigidity map of the current
+    weights (what the app shows). The region is the vertices whose strongest influence is that joint and
+    that are transitional or flexible in that map, seen in the case's view. Both prompts are drawn the same
+    way from the same levels, so they differ only in the region's pixels.
+
+    Returns:
+        (region mask (V,), the map before the edit, the map after it), the maps as prompt images.
     """
     from ..prompts import rigidity_levels
     from ..prompts.drawing import lift_rigidity, read_rigidity_drawing, rigidity_strokes
@@ -58,22 +63,27 @@ def repaint_rigid(case: Case, weights: np.ndarray) -> tuple[np.ndarray, object]:
     region = soft & (owner == j)
     new_levels = levels.copy()
     new_levels[region] = 0
-    prompt = read_rigidity_drawing(
-        rigidity_strokes(case.mesh, new_levels, case.view), background=render(case.mesh, case.view)
+    background = render(case.mesh, case.view)
+    before, after = (
+        read_rigidity_drawing(rigidity_strokes(case.mesh, lv, case.view), background=background)
+        for lv in (levels, new_levels)
     )
-    return region, prompt
+    return region, before, after
 
 
 def edit_locality(predict: Callable[[Case, object], np.ndarray], cases: list[Case]) -> dict:
-    """Mean over cases of `metrics.edit_locality` when one region is repainted rigid."""
+    """Mean over cases of `metrics.edit_locality` when one region is repainted rigid.
+
+    The current weights come from the case's rigidity prompt; the edit is then measured between the
+    predictions for the map of those weights and for the same map with one region repainted
+    (`repaint_rigid`), so nothing but the region differs between the two prompts.
+    """
     rows = []
     for case in tqdm(cases, desc="edit locality", leave=False):
-        before = predict(case, case.rigidity_prompt)
-        region, prompt = repaint_rigid(case, before)
+        region, map_before, map_after = repaint_rigid(case, predict(case, case.rigidity_prompt))
         if region.sum() < 10:
             continue
-        after = predict(case, prompt)
-        rows.append(metrics.edit_locality(before, after, region))
+        rows.append(metrics.edit_locality(predict(case, map_before), predict(case, map_after), region))
     if not rows:
         raise RigError("No case had a repaintable region.")
     keys = rows[0].keys()
