@@ -437,6 +437,38 @@ def test_pixel_read_point_sees_its_own_paint_only():
     assert change[0] > 0 and torch.equal(change[1:], torch.zeros(2))
 
 
+def test_local_gamma_is_the_backbone_fresh_trains_every_part_and_keeps_edits_local():
+    """A local γ head: identity at init, no resampler, and a repaint changes only the repainted points."""
+    m = model("explicit", spatial=True, pixel_read=True, local_gamma=True)
+    assert m.resampler is None and m.gamma_head.attn is None
+    pts, joints, hops, mask, lat, tokens = batch()
+    pos = _with_rgb(positions())
+    with torch.no_grad():
+        assert torch.equal(m(pts, joints, hops, mask, lat, tokens, **pos), m.backbone(pts, joints, hops, mask, lat))
+    m.freeze_backbone()
+    m.train()
+    m.backbone.eval()
+    with torch.no_grad():
+        m.gamma_head.mlp[-1].weight.normal_()  # leave the exact-identity init so the multiplier varies
+    q = torch.softmax(torch.randn(2, 150, 6), -1).masked_fill(~mask[:, None], 0)
+    kl_loss(m(pts, joints, hops, mask, lat, tokens, log=True, **pos), q / q.sum(-1, keepdim=True), mask).backward()
+    for name, p in m.named_parameters():
+        assert (p.grad is not None and p.grad.abs().sum() > 0) == p.requires_grad, name
+    m.eval()
+    edited = {k: v.clone() for k, v in pos.items()}
+    edited["point_pos"][:, :20, 3:] = torch.tensor([1.0, 0.0, 0.0])  # paint the first 20 points red
+    with torch.no_grad():
+        a = m(pts, joints, hops, mask, lat, tokens, **pos)
+        b = m(pts, joints, hops, mask, lat, torch.randn_like(tokens), **edited)  # other tokens: not read
+    change = (a - b).abs().sum(-1)  # (B, N)
+    assert (change[:, :20] > 0).any() and torch.equal(change[:, 20:], torch.zeros_like(change[:, 20:]))
+    for bad in ({"variant": "full"}, {"pixel_read": False}):
+        with pytest.raises(ValueError, match="local_gamma"):
+            model(
+                bad.get("variant", "explicit"), spatial=True, pixel_read=bad.get("pixel_read", True), local_gamma=True
+            )
+
+
 @pytest.mark.parametrize("pixel_read", [False, True])
 def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatch, pixel_read):
     """`Rigger.predict_skinning` hands a spatial model the positions of the view the prompt was drawn in."""

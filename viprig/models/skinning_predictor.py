@@ -25,6 +25,12 @@ local edit cannot stay local through the tokens alone. With ``pixel_read`` each 
 also carries the prompt's colour at its own pixel, ``(u, v, visible, r, g, b)``
 (`viprig.prompts.positions.with_pixels`; black for hidden points), embedded with its position. The
 painting at a point thus reaches that point directly, through the same zero-gated adapters.
+
+**Local γ (``local_gamma=True``, explicit + pixel read only).** The explicit γ head reads only the point's
+own position row, not the prompt tokens, and no resampler is built. A point's multiplier then depends on
+its backbone features and the paint under it and nothing else, so a repaint changes the weights of the
+points under it and leaves every other point exactly as it was (edit locality by construction; hidden
+points read no paint and keep one learned multiplier).
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ import torch
 from torch import nn
 
 from .adapters import PIXEL_POS_DIM, POS_DIM, GatedAdapter, PerceiverResampler, SpatialQuery
-from .layers import Attention
+from .layers import Attention, FourierEmbed
 from .skinning_backbone import Injection, SkinningBackbone, SkinningBackboneConfig, joint_hops, joint_inputs
 
 VARIANTS = ("full", "no_point", "no_joint", "explicit")
@@ -68,6 +74,8 @@ class SkinningPredictorConfig:
             is the paper's version (and what configs without this field load as).
         pos_freqs: Fourier octaves of the position encodings (spatial only).
         pixel_read: position rows also carry the prompt's colour at the point (module docstring; spatial only).
+        local_gamma: the explicit γ head reads only each point's own position row, not the prompt tokens
+            (module docstring; explicit with pixel_read only).
     """
 
     backbone: SkinningBackboneConfig = field(default_factory=SkinningBackboneConfig)
@@ -82,6 +90,7 @@ class SkinningPredictorConfig:
     spatial: bool = False
     pos_freqs: int = 4
     pixel_read: bool = False
+    local_gamma: bool = False
 
     @property
     def pos_dim(self) -> int:
@@ -93,28 +102,41 @@ class GammaHead(nn.Module):
     """Explicit variant: per-point multiplier of γ from point features and the prompt tokens.
 
     ``mult = exp(clamp(MLP([h, CrossAttn(h, Z)]), ±3))`` with the last layer zero-initialized, so
-    the multiplier is exactly 1 at init.
+    the multiplier is exactly 1 at init. With ``local=True`` it is ``exp(clamp(MLP(h + embed(pos)), ±3))``:
+    no prompt tokens, only the point's own position row (and the colour under it).
     """
 
     def __init__(
         self, *, dim: int, prompt_dim: int, hidden: int, heads: int, spatial: bool = False, pos_freqs: int = 4,
-        pos_dim: int = POS_DIM,
+        pos_dim: int = POS_DIM, local: bool = False,
     ) -> None:  # fmt: skip
         super().__init__()
         self.norm = nn.LayerNorm(dim)
-        self.attn = Attention(dim=dim, heads=heads, context_dim=prompt_dim)
-        self.mlp = nn.Sequential(nn.Linear(2 * dim, hidden), nn.GELU(), nn.Linear(hidden, 1))
+        self.attn = None if local else Attention(dim=dim, heads=heads, context_dim=prompt_dim)
+        width = dim if local else 2 * dim
+        self.mlp = nn.Sequential(nn.Linear(width, hidden), nn.GELU(), nn.Linear(hidden, 1))
         nn.init.zeros_(self.mlp[-1].weight)
         nn.init.zeros_(self.mlp[-1].bias)
-        self.spatial = SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs, pos_dim=pos_dim) if spatial else None
+        # a local head embeds its row directly: it has no attention for SpatialQuery's locality prior to shape
+        self.embed = FourierEmbed(in_dim=pos_dim, dim=dim, num_freqs=pos_freqs) if local else None
+        self.spatial = (
+            SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs, pos_dim=pos_dim) if spatial and not local else None
+        )
 
     def forward(
-        self, h: torch.Tensor, z: torch.Tensor, pos: torch.Tensor | None = None, token_pos: torch.Tensor | None = None
-    ) -> torch.Tensor:  # (B, n, D), (B, K, P) -> (B, n)
+        self,
+        h: torch.Tensor,
+        z: torch.Tensor | None,
+        pos: torch.Tensor | None = None,
+        token_pos: torch.Tensor | None = None,
+    ) -> torch.Tensor:  # (B, n, D), (B, K, P) or None -> (B, n)
         hn, bias = self.norm(h), None
-        if self.spatial is not None:
-            hn, bias = self.spatial.query(hn, pos, token_pos)
-        x = torch.cat([hn, self.attn(hn, z, bias=bias)], dim=-1)
+        if self.attn is None:
+            x = hn if pos is None else hn + self.embed(pos.to(hn.dtype))
+        else:
+            if self.spatial is not None:
+                hn, bias = self.spatial.query(hn, pos, token_pos)
+            x = torch.cat([hn, self.attn(hn, z, bias=bias)], dim=-1)
         return self.mlp(x).squeeze(-1).clamp(-LOG_GAMMA_LIMIT, LOG_GAMMA_LIMIT).exp()
 
 
@@ -135,10 +157,12 @@ class SkinningPredictor(nn.Module):
             raise ValueError(f"variant must be one of {VARIANTS}; got {cfg.variant!r}")
         if cfg.pixel_read and not cfg.spatial:
             raise ValueError("pixel_read needs spatial=True (the colour rides on the position rows)")
+        if cfg.local_gamma and not (cfg.variant == "explicit" and cfg.pixel_read):
+            raise ValueError("local_gamma needs variant='explicit' and pixel_read=True (it reads only the pixel)")
         self.config = cfg
         d = cfg.backbone.dim
         self.backbone = SkinningBackbone(cfg.backbone)
-        self.resampler = PerceiverResampler(
+        self.resampler = None if cfg.local_gamma else PerceiverResampler(
             dim=cfg.prompt_dim, media_dim=cfg.vis_dim, num_queries=cfg.num_queries, depth=cfg.resampler_depth,
             heads=cfg.heads, spatial=cfg.spatial, pos_freqs=cfg.pos_freqs,
         )  # fmt: skip
@@ -152,7 +176,14 @@ class SkinningPredictor(nn.Module):
             }
         )
         self.gamma_head = (
-            GammaHead(dim=d, prompt_dim=cfg.prompt_dim, hidden=cfg.gamma_hidden, heads=cfg.heads, **where)
+            GammaHead(
+                dim=d,
+                prompt_dim=cfg.prompt_dim,
+                hidden=cfg.gamma_hidden,
+                heads=cfg.heads,
+                local=cfg.local_gamma,
+                **where,
+            )
             if cfg.variant == "explicit"
             else None
         )
@@ -176,8 +207,10 @@ class SkinningPredictor(nn.Module):
         """
         if prompt_tokens is None:
             return None
-        z = self.resampler(prompt_tokens)  # (B, K, prompt_dim)
-        zp = self.resampler.token_positions()  # (K, 2) or None
+        z = zp = None  # a local γ head reads no tokens: the prompt reaches it through the position rows
+        if self.resampler is not None:
+            z = self.resampler(prompt_tokens)  # (B, K, prompt_dim)
+            zp = self.resampler.token_positions()  # (K, 2) or None
         fns = {name: (lambda h, pos, a=a: a(h, z, pos, zp)) for name, a in self.adapters.items()}
         gamma = None if self.gamma_head is None else (lambda h, pos: self.gamma_head(h, z, pos, zp))
         return Injection(gamma=gamma, **fns)
