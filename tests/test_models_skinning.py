@@ -377,6 +377,8 @@ def test_sharpen_rows_and_local_repaint():
     out = sharpen_rows(q, torch.tensor([True, False, False]))
     torch.testing.assert_close(out, torch.tensor([[1.0, 0.0, 0.0], [0.2, 0.3, 0.5], [0.5, 0.5, 0.0]]))
     assert sharpen_rows(q, torch.zeros(3, dtype=torch.bool)) is q
+    at_given = sharpen_rows(q, torch.tensor([True, True, False]), at=torch.tensor([1, 0, 2]))  # "current" owners
+    torch.testing.assert_close(at_given, torch.tensor([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.5, 0.5, 0.0]]))
 
 
 def _with_rgb(pos: dict, seed: int = 2) -> dict:

@@ -70,11 +70,20 @@ def local_rigid_repaint(mesh, weights: np.ndarray, levels: np.ndarray, buffers, 
     return soft & (np.linalg.norm(verts - verts[c], axis=1) < rng.uniform(0.1, 0.5))
 
 
-def sharpen_rows(target: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-    """The target of a rigid repaint: ``rows`` (N,) bool of ``target`` (N, J) become one-hot at their argmax."""
+def sharpen_rows(target: torch.Tensor, rows: torch.Tensor, at: torch.Tensor | None = None) -> torch.Tensor:
+    """The target of a rigid repaint: ``rows`` (N,) bool of ``target`` (N, J) become one-hot.
+
+    Args:
+        target: (N, J) weights; rows: (N,) bool, the repainted points.
+        at: (N,) joint index each row becomes one-hot at (default: the row's own argmax).
+
+    Returns:
+        (N, J) target (a copy when anything changes).
+    """
     if not bool(rows.any()):
         return target
     out = target.clone()
-    hot = torch.zeros_like(out[rows]).scatter_(1, out[rows].argmax(1, keepdim=True), 1.0)
+    idx = (out[rows].argmax(1) if at is None else at[rows].to(torch.long))[:, None]
+    hot = torch.zeros_like(out[rows]).scatter_(1, idx, 1.0)
     out[rows] = hot
     return out

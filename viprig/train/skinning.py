@@ -99,6 +99,9 @@ class SkinningAdaptersJob:
         points_per_step: cached points each example uses in a step (a seeded subset per batch; 0 = all),
             to halve the cost of a step without shrinking the cache.
         repaint_weight: loss weight of a repainted point relative to the others (the regions are small).
+        repaint_target: where a repainted row becomes one-hot: ``truth`` (the ground truth's strongest joint)
+            or ``current`` (the frozen backbone's, i.e. the current result an explicit model can only sharpen;
+            against ``truth`` such a model learns to hedge wherever the two disagree).
     """
 
     model: SkinningPredictorConfig = field(
@@ -116,6 +119,7 @@ class SkinningAdaptersJob:
     repaints_per_sample: int = 2
     points_per_step: int = 1024
     repaint_weight: float = 4.0
+    repaint_target: str = "truth"
 
 
 # --------------------------------------------------------------------------------------------- data
@@ -431,6 +435,20 @@ def train_adapters(
 
     N = job.num_points
     n_step = job.points_per_step if 0 < job.points_per_step < N else N
+    if job.repaint_target not in ("truth", "current"):
+        raise ValueError(f"repaint_target must be 'truth' or 'current'; got {job.repaint_target!r}")
+    owners: dict[int, torch.Tensor] = {}
+
+    def owner(s: int) -> torch.Tensor | None:
+        """(N,) strongest joint of each cached point under the frozen backbone (for ``current`` targets)."""
+        if job.repaint_target == "truth":
+            return None
+        if s not in owners:
+            with torch.no_grad():
+                f_j = feats["f_j"][s][None]
+                w = pred.backbone.match(feats["f_p"][s][None].float(), f_j, torch.ones(f_j.shape[:2], dtype=torch.bool))
+            owners[s] = w[0].argmax(-1)
+        return owners[s]
 
     def make_batch(idx: list[int]) -> dict[str, torch.Tensor]:
         picks = [divmod(i, P + R) for i in idx]  # example = (sample, GT prompt perturbation or repaint)
@@ -448,7 +466,8 @@ def train_adapters(
             q = feats["target"][s][sel]
             if k >= P:
                 region = feats["regions"][s][k - P][sel]
-                q = sharpen_rows(q, region)
+                at = owner(s)
+                q = sharpen_rows(q, region, None if at is None else at[sel])
                 weight[b, region] = job.repaint_weight
             f_j[b, :n], mask[b, :n], target[b, :, :n] = feats["f_j"][s], True, q
             joint_pos[b, :n, :3] = feats["joint_pos"][s]
