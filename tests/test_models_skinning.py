@@ -292,6 +292,7 @@ def test_training_jobs_smoke(tmp_path):
         return torch.rand(len(seeds) + len(repaint_seeds), 3, 64, 64), np.stack([region] * len(repaint_seeds))
 
     ad_job.repaints_per_sample = 1
+    ad_job.repaint_target = "current"  # the default "truth" is `sharpen_rows` without ``at``
     ad_job.model = tiny_config("no_joint", spatial=True)
     summary = S.train_adapters(ad_job, samples, d=Dist(), prompt_fn=fake_prompts)
     assert summary["steps"] == 3 and (tmp_path / "ad" / "log.jsonl").read_text().count("\n") == 3
