@@ -295,6 +295,7 @@ def test_decoding_hook_equals_adapter_forward():
     z = gen.encode_prompt(prompt)
     h = torch.randn(2, 5, 32)
     plain, cached = gen._hook(z), gen._hook(z, cached=True)
+    cached.at(None)  # decoding moves the rows between calls
     with torch.no_grad():
         for i in range(4):
             assert torch.allclose(plain(i, h), cached(i, h), atol=1e-6)
@@ -329,8 +330,10 @@ def _anchors(tokens: torch.Tensor) -> torch.Tensor:
     return torch.stack(rows).to(tokens.device)  # (B, T, 3)
 
 
-def spatial_generator(seed: int = 0, open_gates: bool = False, coverage: bool = False) -> SkeletonGenerator:
-    gen = tiny_generator("full", seed=seed, spatial=True, coverage=coverage)
+def spatial_generator(
+    seed: int = 0, open_gates: bool = False, coverage: bool = False, sketch_read: bool = False
+) -> SkeletonGenerator:
+    gen = tiny_generator("full", seed=seed, spatial=True, coverage=coverage, sketch_read=sketch_read, read_size=3)
     if open_gates:
         g = torch.Generator().manual_seed(seed)
         for a in gen.adapters.values():
@@ -342,23 +345,32 @@ def spatial_generator(seed: int = 0, open_gates: bool = False, coverage: bool = 
     return gen
 
 
-@pytest.mark.parametrize("coverage", [False, True])
-def test_fresh_spatial_adapters_are_exactly_the_backbone(coverage):
-    gen = spatial_generator(coverage=coverage)
+def sketch_images(B: int = 2, seed: int = 5) -> torch.Tensor:
+    return torch.rand(B, 3, 32, 32, generator=torch.Generator().manual_seed(seed))
+
+
+MODES = [{}, {"coverage": True}, {"sketch_read": True}]
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_fresh_spatial_adapters_are_exactly_the_backbone(mode):
+    gen = spatial_generator(**mode)
     points, tokens, prompt = inputs()
     lat = gen.backbone.encode_shape(points)
     with torch.no_grad():
-        assert torch.equal(gen(lat, tokens, prompt, _anchors(tokens)), gen.backbone(lat, tokens))
+        assert torch.equal(gen(lat, tokens, prompt, _anchors(tokens), sketch_images()), gen.backbone(lat, tokens))
 
 
-@pytest.mark.parametrize("coverage", [False, True])
-def test_spatial_trainable_parameters_all_get_gradients(coverage):
-    gen = spatial_generator(open_gates=True, coverage=coverage).freeze_backbone().train()
+@pytest.mark.parametrize("mode", MODES)
+def test_spatial_trainable_parameters_all_get_gradients(mode):
+    coverage = mode.get("coverage", False)
+    gen = spatial_generator(open_gates=True, **mode).freeze_backbone().train()
     points, tokens, prompt = inputs()
     tokens[:, -3:] = EOS
     with torch.no_grad():
         lat = gen.backbone.encode_shape(points)
-    gen.loss(lat, tokens, prompt.repeat(1, 2, 1)[:, :17], _anchors(tokens)).backward()  # 1 CLS + 4x4 patches
+    prompt = prompt.repeat(1, 2, 1)[:, :17]  # 1 CLS + 4x4 patches
+    gen.loss(lat, tokens, prompt, _anchors(tokens), sketch_images()).backward()
     trainable = {id(p) for p in gen.trainable_parameters()}
     assert trainable == {id(p) for p in gen.parameters() if p.requires_grad}
     for name, p in gen.named_parameters():
@@ -368,6 +380,7 @@ def test_spatial_trainable_parameters_all_get_gradients(coverage):
             assert p.grad is None, name
     assert any("log_tau" in n for n, _ in gen.named_parameters())
     assert coverage == any("cover" in n for n, _ in gen.named_parameters())
+    assert mode.get("sketch_read", False) == any("image_read" in n for n, _ in gen.named_parameters())
 
 
 def test_spatial_anchors_change_the_output():
@@ -381,23 +394,26 @@ def test_spatial_anchors_change_the_output():
         assert not torch.allclose(gen(lat, tokens, prompt, a), gen(lat, tokens, prompt, moved))
 
 
-@pytest.mark.parametrize("coverage", [False, True])
-def test_spatial_decoding_sees_the_anchors_teacher_forcing_trains_on(monkeypatch, coverage):
+@pytest.mark.parametrize("mode", MODES)
+def test_spatial_decoding_sees_the_anchors_teacher_forcing_trains_on(monkeypatch, mode):
     # The logits of every decoding step must be the teacher-forced logits of the decoded sequence with
     # the anchors `anchor_points` gives it: training and decoding read the same positions.
-    from viprig.models import skeleton_generator as sg
+    from viprig.models import skeleton_decoding as sd
 
-    gen = spatial_generator(seed=3, open_gates=True, coverage=coverage).double()
+    gen = spatial_generator(seed=3, open_gates=True, **mode).double()
     points, _, prompt = inputs(B=1)
+    img = sketch_images(B=1).double()
     lat = gen.backbone.encode_shape(points.double())
-    seen, pick = [], sg._pick
-    monkeypatch.setattr(sg, "_pick", lambda logits, mask, **kw: seen.append(logits) or pick(logits, mask, **kw))
+    seen, pick = [], sd.pick_token
+    monkeypatch.setattr(sd, "pick_token", lambda logits, mask, **kw: seen.append(logits) or pick(logits, mask, **kw))
     for use_cache in (True, False):
         seen.clear()
-        toks = gen.generate_tokens(lat, prompt.double(), max_joints=8, project=_project, use_cache=use_cache)
+        toks = gen.generate_tokens(
+            lat, prompt.double(), max_joints=8, project=_project, use_cache=use_cache, prompt_image=img
+        )
         t = torch.tensor([toks])
         with torch.no_grad():
-            forced = gen(lat, t[:, :-1], prompt.double(), _anchors(t)[:, :-1].double())[0]  # (T-1, V)
+            forced = gen(lat, t[:, :-1], prompt.double(), _anchors(t)[:, :-1].double(), img)[0]  # (T-1, V)
         assert len(seen) == len(toks) - 1
         assert torch.allclose(torch.stack(seen), forced.float(), atol=1e-5)
 
@@ -417,10 +433,56 @@ def test_coverage_is_the_running_max_over_visible_anchors():
         tiny_generator("full", coverage=True)
 
 
+def test_image_read_samples_the_pixels_around_each_position():
+    from viprig.models.adapters import ImageRead
+
+    read = ImageRead(dim=8, size=3, radii=(0.5,))  # offsets of half an image: one pixel of a 4x4 image each
+    img = torch.zeros(1, 3, 4, 4)
+    img[0, :, 1, 2] = torch.tensor([1.0, 0.5, 0.0])  # pixel (row 1, col 2): centre (u, v) = (0.25, -0.25)
+    pos = torch.tensor([[[0.25, -0.25, 1.0], [-0.25, 0.25, 1.0], [0.25, -0.25, 0.0]]])
+    px = read.sample(img, pos).view(1, 3, 3, 9)  # (B, N, channel, grid)
+    assert torch.allclose(px[0, 0, :, 4], torch.tensor([0.5, 0.0, -0.5]))  # centre sample: the pixel, centred
+    assert torch.allclose(px[0, 1, :, 2], torch.tensor([0.5, 0.0, -0.5]))  # its top-right neighbour sees it
+    assert torch.equal(px[0, 2], torch.zeros(3, 9)) and torch.equal(read(img, pos)[0, 2], torch.zeros(8))
+    assert px[0, 0, 0, 0] == -0.5  # a black pixel reads -0.5
+    two = ImageRead(dim=8, size=3, radii=(0.5, 1.0))  # the second grid reads the 2x2-pooled image
+    assert torch.equal(two.sample(img, pos)[..., :27], read.sample(img, pos))
+    coarse = two.sample(img, torch.tensor([[[0.5, -0.5, 1.0]]]))[0, 0, 27:].view(3, 9)  # a pooled pixel's centre
+    assert torch.allclose(coarse[:, 4], torch.tensor([1.0, 0.5, 0.0]) / 4 - 0.5)  # the pixel, averaged over 4
+
+
 def test_spatial_generator_needs_the_view():
     gen = spatial_generator()
     points, _, prompt = inputs(B=1)
     lat = gen.backbone.encode_shape(points)
     with pytest.raises(RigError, match="projection"):
         gen.generate(lat, prompt)
+    with pytest.raises(RigError, match="prompt image"):
+        spatial_generator(sketch_read=True).generate(lat, prompt, project=_project)
+    with pytest.raises(RigError, match="spatial"):
+        tiny_generator("full", sketch_read=True)
     assert gen.generate(lat, None, max_joints=4).num_joints >= 1  # no prompt: the backbone, no view needed
+
+
+def test_pipeline_gives_a_sketch_reading_generator_the_prompt_image(monkeypatch):
+    """`Rigger.generate_skeleton` hands a sketch-reading model the prompt image it encoded, in [0, 1]."""
+    from viprig.models.adapters import ImageRead
+    from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
+    from viprig.pipeline import Rigger
+    from viprig.prompts import skeleton_prompt
+    from viprig.view import select_view
+
+    mesh = trimesh.creation.capsule(height=1.0, radius=0.2)
+    sk = Skeleton(np.stack([np.zeros(3), np.linspace(-0.5, 0.5, 3), np.zeros(3)], 1), np.arange(3) - 1)
+    gen = spatial_generator(open_gates=True, sketch_read=True)
+    vis = VisualEncoder(VisualEncoderConfig(hidden_size=MEDIA_DIM, num_layers=1, heads=2)).eval()
+    seen = []
+    real = ImageRead.forward
+    monkeypatch.setattr(ImageRead, "forward", lambda self, img, pos: seen.append(img) or real(self, img, pos))
+    view = select_view(mesh, sk)[0]
+    out = Rigger(skeleton_model=gen, visual_encoder=vis).generate_skeleton(
+        mesh, skeleton_prompt(mesh, sk, view), view, max_joints=6
+    )
+    assert isinstance(out, Skeleton) and seen
+    img = seen[0]
+    assert img.shape == (1, 3, view.size, view.size) and 0 <= img.min() and img.max() <= 1 and img.std() > 0

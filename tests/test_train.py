@@ -167,6 +167,32 @@ def test_spatial_adapter_job_caches_anchor_positions_and_trains(tmp_path, frozen
     assert all(float(a.cover_logit.detach().abs().sum()) > 0 for a in gen.adapters.values())  # coverage trained
 
 
+def test_sketch_reading_adapter_job_caches_the_prompt_images_and_trains_the_read(tmp_path, frozen_parts):
+    from viprig.tokenizer import SkeletonTokenizer
+
+    _, bb, vis = frozen_parts
+    job = SkeletonAdaptersJob(train=tiny_train(3), backbone=str(bb), visual=str(vis), out=str(tmp_path / "sr"))
+    job.model.num_queries, job.model.resampler_depth = 4, 1
+    job.model.spatial = job.model.sketch_read = True
+    job.model.read_size = 3
+    samples = fake_samples()
+    train_adapters(job, samples, prompt_fn=fake_prompts)
+    feats = torch.load(tmp_path / "sr" / "features.pt", weights_only=False)
+    P, seed = job.prompts_per_sample, job.train.seed
+    imgs = torch.stack(
+        [fake_prompts(s, [seed * 1_000_003 + i * P + k for k in range(P)]) for i, s in enumerate(samples)]
+    )
+    assert feats["images"].dtype == torch.uint8 and feats["images"].shape == imgs.shape
+    assert (feats["images"].float() / 255 - imgs).abs().max() <= 0.5 / 255 + 1e-6  # the prompts, to the nearest level
+    gen = load_pretrained(SkeletonGenerator, tmp_path / "sr")
+    assert gen.config.sketch_read and tuple(gen.config.read_radii) == (0.08, 0.3)
+    lat, toks = feats["latents"][:1], SkeletonTokenizer().encode(samples[0].skeleton)
+    tokens = torch.tensor([toks])
+    with torch.no_grad():  # the trained gates let the sketch around the anchors reach the logits
+        a, b = (gen(lat, tokens, feats["prompts"][:1, 0], feats["anchors"][:1, : len(toks)], im) for im in imgs[:2, :1])
+    assert not torch.allclose(a, b)
+
+
 def test_visual_job_pretrains_embedded_encoder(tmp_path):
     job = VisualEncoderJob(model=tiny_visual_config(), train=tiny_train(3), out=str(tmp_path / "v"))
     summary = train_visual(job, fake_samples(3), images_fn=lambda s, seed: fake_prompts(s, [seed, seed + 1]))

@@ -139,6 +139,7 @@ class Rigger:
                 seed=int(seed),
                 max_joints=max_joints,
                 project=None if image is None else partial(view_positions, view),
+                prompt_image=_image_tensor(image) if image is not None and model.config.sketch_read else None,
             )
 
     # ------------------------------------------------------------------ stage 2
@@ -210,14 +211,20 @@ class Rigger:
         return Rig(mesh=mesh, skeleton=skeleton, weights=weights)
 
     def _prompt_tokens(self, image: Image.Image | None) -> torch.Tensor | None:
-        import torch
 
         if image is None:
             return None
         if self.visual_encoder is None:
             raise RigError("Prompts need the visual encoder weights, which are not installed.")
-        arr = np.asarray(image.convert("RGB"), np.float32) / 255.0
-        return self.visual_encoder.encode(torch.from_numpy(arr).permute(2, 0, 1)[None])
+        return self.visual_encoder.encode(_image_tensor(image))
+
+
+def _image_tensor(image: Image.Image) -> torch.Tensor:
+    """A prompt image as the models read it: (1, 3, H, W) float in [0, 1]."""
+    import torch
+
+    arr = np.asarray(image.convert("RGB"), np.float32) / 255.0
+    return torch.from_numpy(arr).permute(2, 0, 1)[None]
 
 
 def _shape_latents(backbone, mesh: trimesh.Trimesh) -> torch.Tensor:

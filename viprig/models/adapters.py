@@ -19,6 +19,11 @@ queries them, so a local repaint changes everything a little and nothing much. W
 
 The structure (resampler → K tokens → four tanh-gated cross-attention adapters, gates at zero) is
 unchanged, and fresh adapters still return their input exactly.
+
+**Image read (``ImageRead``; stage 1's ``sketch_read``).** K resampled tokens of a frozen encoder blur a thin
+stroke over a patch. An image read samples the prompt itself on a small grid around each query's
+position and embeds those pixels; an adapter built with ``local=True`` adds the embedding to its query
+and, through its own projection, to its (gated) output, so each query sees the strokes right around it.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .layers import Attention, FeedForward, FourierEmbed
@@ -154,6 +160,45 @@ class SpatialQuery(nn.Module):
         return -(d2[:, None] / tau2[None, :, None, None]) * pos[:, None, :, 2:3]  # (B, H, n, K)
 
 
+class ImageRead(nn.Module):
+    """Pixels of the prompt image around each query's position, embedded: (B, N, dim).
+
+    For each radius r, an ``size × size`` bilinear grid of half-width r (in the [-1, 1] image frame, u right,
+    v down) centred on each ``(u, v)``, read from the image average-pooled to about the grid's spacing so a
+    thin stroke between two samples still shows (a fovea: fine near the query, coarse around it). Queries
+    with ``visible = 0`` (hidden, or no position) read zeros.
+
+    Args:
+        dim: output width; size: grid samples per side; radii: grid half-widths; hidden: MLP width.
+    """
+
+    def __init__(self, *, dim: int, size: int = 9, radii: tuple[float, ...] = (0.08, 0.3), hidden: int = 128) -> None:
+        super().__init__()
+        self.radii = tuple(float(r) for r in radii)
+        c = torch.linspace(-1.0, 1.0, size)
+        yy, xx = torch.meshgrid(c, c, indexing="ij")
+        self.register_buffer("offsets", torch.stack([xx, yy], -1).reshape(-1, 2), persistent=False)  # (R², 2)
+        self.mlp = nn.Sequential(
+            nn.Linear(3 * size * size * len(self.radii), hidden), nn.GELU(), nn.Linear(hidden, dim)
+        )
+
+    def sample(self, image: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        """image (B, 3, H, W) in [0, 1], pos (B, N, 3) → (B, N, 3·R²·len(radii)) centred pixels (0 if not visible)."""
+        B, N = pos.shape[:2]
+        size = math.isqrt(self.offsets.shape[0])
+        reads = []
+        for r in self.radii:
+            pool = max(1, int(r * image.shape[-1] / max(size - 1, 1)))  # grid spacing in pixels
+            img = F.avg_pool2d(image, pool) if pool > 1 else image
+            grid = pos[..., None, :2].to(image.dtype) + r * self.offsets.to(image.dtype)  # (B, N, R², 2)
+            px = F.grid_sample(img - 0.5, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+            reads.append(px.permute(0, 2, 1, 3).reshape(B, N, -1))  # (B, N, 3R²)
+        return torch.cat(reads, -1) * pos[..., 2:3].to(image.dtype)
+
+    def forward(self, image: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        return self.mlp(self.sample(image, pos)) * pos[..., 2:3].to(image.dtype)  # (B, N, dim)
+
+
 class GatedAdapter(nn.Module):
     """``H + tanh(α)·CrossAttn(H, Z, Z)`` then ``+ tanh(β)·FFN(·)``, α = β = 0 at init.
 
@@ -164,11 +209,14 @@ class GatedAdapter(nn.Module):
     generated). It adds ``λ_h · cover`` to the attention logits of head h, and the attention-weighted
     coverage of what the head read, ``Σ_k a_k cover_k``, times a learned vector ``e_h`` to its output,
     so a head can look away from what is done and report whether what it sees is done (λ = e = 0 at init).
+
+    With ``local=True`` the caller may pass ``local`` (B, N, dim), an `ImageRead` of the prompt around each
+    query: it is added to the query and, projected, to the attention output (both under the α gate).
     """
 
     def __init__(
         self, *, dim: int, context_dim: int | None = None, heads: int = 4, ff_mult: int = 2, spatial: bool = False,
-        pos_freqs: int = 4, pos_dim: int = POS_DIM, coverage: bool = False,
+        pos_freqs: int = 4, pos_dim: int = POS_DIM, coverage: bool = False, local: bool = False,
     ) -> None:  # fmt: skip
         super().__init__()
         self.norm = nn.LayerNorm(dim)
@@ -181,6 +229,7 @@ class GatedAdapter(nn.Module):
         if coverage:
             self.cover_logit = nn.Parameter(torch.zeros(heads))  # λ_h
             self.cover_value = nn.Parameter(torch.zeros(heads, dim // heads))  # e_h
+        self.local_out = nn.Linear(dim, dim) if local else None
 
     def forward(
         self,
@@ -190,21 +239,27 @@ class GatedAdapter(nn.Module):
         token_pos: torch.Tensor | None = None,
         kv: tuple[torch.Tensor, torch.Tensor] | None = None,
         cover: torch.Tensor | None = None,
+        local: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """h (B, N, dim) hidden states, z (B, K, context_dim) prompt tokens → (B, N, dim).
 
         ``pos`` (B, N, 3) ``(u, v, visible)`` of the queries and ``token_pos`` (K, 2) of the tokens are used
         by a spatial adapter when both are given (otherwise it attends by content alone). ``kv`` is
         ``self.attn.context_kv(z)`` when the caller reuses it over many calls (token-by-token decoding).
-        ``cover`` (B, N, K) is read by a ``coverage`` adapter (class docstring).
+        ``cover`` (B, N, K) is read by a ``coverage`` adapter, ``local`` (B, N, dim) by a ``local`` one (class
+        docstring).
         """
         q, bias = self.norm(h), None
         if self.spatial is not None:
             q, bias = self.spatial.query(q, pos, token_pos)
+        if local is not None and self.local_out is not None:
+            q = q + local
         if cover is not None and self.coverage:
             att = self._covered_attention(q, z, bias, kv, cover)
         else:
             att = self.attn(q, z, bias=bias, kv=kv)
+        if local is not None and self.local_out is not None:
+            att = att + self.local_out(local)
         h = h + self.alpha.tanh() * att
         return h + self.beta.tanh() * self.ff(h)
 

@@ -23,6 +23,12 @@ meshes). With ``coverage`` each resampled token k gets, at every step, ``cover_k
 exp(−‖p_k − uv_j‖² / 2σ²)`` over the anchors so far (σ learnable), and the adapters read it
 (`GatedAdapter`, ``coverage``): the coverage mechanism of neural machine translation, over the sketch.
 
+**Sketch read (``sketch_read=True``, with ``spatial``).** The resampled tokens of a frozen encoder blur a
+one-pixel stroke over a patch, and the sketch lift (`viprig.sketch`), which reads the strokes themselves,
+follows the drawn variant far better. With ``sketch_read`` every adapter also gets an `ImageRead` of the
+prompt image around the token's anchor: the strokes leaving the joint being grown, and whether any
+continue. The generator then takes the prompt image itself next to its tokens (``prompt_image``).
+
 With ``prompt_tokens=None`` the generator is exactly the backbone (the paper's UniRig row and the
 app's "auto rig"). Decoding is grammar-constrained (`viprig.tokenizer.GrammarState`), seeded through
 a private `torch.Generator`, and uses one KV cache per layer; a cache-free path exists for checks.
@@ -31,22 +37,19 @@ a private `torch.Generator`, and uses one KV cache per layer; a cache-free path 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import numpy as np
 import torch
 from torch import nn
 
 from ..errors import RigError
 from ..skeleton import MAX_JOINTS, Skeleton
-from ..tokenizer import AnchorTracker, SkeletonTokenizer
-from .adapters import GatedAdapter, PerceiverResampler, sq_dist
-from .skeleton_backbone import Hook, SkeletonBackbone, SkeletonBackboneConfig, next_token_loss
+from ..tokenizer import SkeletonTokenizer
+from .adapters import GatedAdapter, ImageRead, PerceiverResampler, sq_dist
+from .skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig, next_token_loss
+from .skeleton_decoding import Projector, decode_tokens
 
 FUSIONS = ("full", "ca2", "ca4", "prefix")
-MAX_BONE_TOKENS = 7  # BRANCH + 3 parent bins + 3 joint bins
-Projector = Callable[[np.ndarray], np.ndarray]  # (N, 3) model-frame points -> (N, 3) (u, v, visible) in the view
 
 
 @dataclass
@@ -70,6 +73,8 @@ class SkeletonGeneratorConfig:
         pos_freqs: Fourier octaves of the position encodings (spatial only).
         coverage: the adapters also read how much of each prompt token the joints so far cover (module
             docstring; spatial only).
+        sketch_read: the adapters also read the prompt image around each token's anchor (module docstring;
+            spatial only): ``read_size`` samples per side at each half-width of ``read_radii`` (image frame).
     """
 
     backbone: SkeletonBackboneConfig = field(default_factory=SkeletonBackboneConfig)
@@ -84,6 +89,9 @@ class SkeletonGeneratorConfig:
     spatial: bool = False
     pos_freqs: int = 4
     coverage: bool = False
+    sketch_read: bool = False
+    read_size: int = 9
+    read_radii: tuple[float, ...] = (0.08, 0.3)
 
 
 def adapter_layers(fusion: str, depth: int) -> list[int]:
@@ -110,6 +118,8 @@ class SkeletonGenerator(nn.Module):
         c, b = config, config.backbone
         if c.coverage and not c.spatial:
             raise RigError("coverage needs spatial=True: it is measured between anchors and token positions")
+        if c.sketch_read and not c.spatial:
+            raise RigError("sketch_read needs spatial=True: it reads the sketch around each token's anchor")
         self.backbone = SkeletonBackbone(b)
         self.resampler = PerceiverResampler(
             dim=b.dim,
@@ -122,6 +132,9 @@ class SkeletonGenerator(nn.Module):
         )
         self.shape_to_media = nn.Linear(b.shape.dim, c.media_dim) if c.resample_shape else None
         self.log_cover_sigma = nn.Parameter(torch.tensor(math.log(0.1))) if c.coverage else None
+        self.image_read = (
+            ImageRead(dim=b.dim, size=c.read_size, radii=tuple(c.read_radii), hidden=b.dim) if c.sketch_read else None
+        )
         self.adapters = nn.ModuleDict(
             {
                 str(i): GatedAdapter(
@@ -132,6 +145,7 @@ class SkeletonGenerator(nn.Module):
                     spatial=c.spatial,
                     pos_freqs=c.pos_freqs,
                     coverage=c.coverage,
+                    local=c.sketch_read,
                 )  # fmt: skip
                 for i in adapter_layers(c.fusion, b.depth)
             }
@@ -161,7 +175,7 @@ class SkeletonGenerator(nn.Module):
 
     def trainable_parameters(self) -> list[nn.Parameter]:
         """The parameters of the adapter stage: resampler, adapters (and the shape projection)."""
-        mods = [self.resampler, self.adapters] + ([self.shape_to_media] if self.shape_to_media is not None else [])
+        mods = [self.resampler, self.adapters] + [m for m in (self.shape_to_media, self.image_read) if m is not None]
         extra = [self.log_cover_sigma] if self.log_cover_sigma is not None else []
         return [p for m in mods for p in m.parameters()] + extra
 
@@ -188,25 +202,20 @@ class SkeletonGenerator(nn.Module):
             prefix = torch.cat([prefix, z], dim=1)  # (B, L + K, D)
         return prefix
 
-    def _hook(self, z: torch.Tensor | None, pos: torch.Tensor | None = None, *, cached: bool = False) -> Hook | None:
+    def _hook(
+        self, z: torch.Tensor | None, pos: torch.Tensor | None = None, *, cached: bool = False,
+        image: torch.Tensor | None = None,
+    ) -> _AdapterHook | None:  # fmt: skip
         """Adapters after their layers; ``pos`` (B, N, 3) are the positions of the rows ``h`` holds.
 
         With ``cached`` (token-by-token decoding) each adapter's keys/values of ``Z`` are computed once, and
-        ``pos`` may be replaced between calls through ``hook.pos``.
+        the positions move between calls through ``hook.at``. ``image`` (B, 3, H, W) is the prompt a
+        ``sketch_read`` model reads.
         """
         if z is None or len(self.adapters) == 0:
             return None
-        token_pos = self.resampler.token_positions()
-        kv = {key: ad.attn.context_kv(z) for key, ad in self.adapters.items()} if cached else {}
-
-        def hook(i: int, h: torch.Tensor) -> torch.Tensor:
-            key = str(i)
-            if key not in self.adapters:
-                return h
-            return self.adapters[key](h, z, hook.pos, token_pos, kv=kv.get(key), cover=hook.cover)
-
-        hook.pos = pos
-        hook.cover = None if pos is None else self._coverage(pos)[0]
+        hook = _AdapterHook(self, z, image, cached)
+        hook.at(pos, None if pos is None else self._coverage(pos)[0])
         return hook
 
     def _coverage(
@@ -241,6 +250,7 @@ class SkeletonGenerator(nn.Module):
         tokens: torch.Tensor,
         prompt_tokens: torch.Tensor | None = None,
         anchor_pos: torch.Tensor | None = None,
+        prompt_image: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Teacher-forced logits.
 
@@ -250,6 +260,7 @@ class SkeletonGenerator(nn.Module):
             prompt_tokens: (B, M, media_dim) E_vis tokens, or None for the backbone alone.
             anchor_pos: (B, T, 3) ``(u, v, visible)`` of each token's anchor in the prompt view (spatial
                 models; without it their adapters attend by content alone).
+            prompt_image: (B, 3, H, W) prompt images in [0, 1], read by a ``sketch_read`` model.
 
         Returns:
             (B, T, V) logits; position t predicts token t + 1.
@@ -257,7 +268,7 @@ class SkeletonGenerator(nn.Module):
         z = None if prompt_tokens is None else self.encode_prompt(prompt_tokens, shape_latents)
         prefix = self._prefix(shape_latents, z)
         x = torch.cat([prefix, self.backbone.embed_tokens(tokens)], dim=1)  # (B, P + T, D)
-        h = self.backbone.run(x, hook=self._hook(z, self._positions(prefix.shape[1], anchor_pos)))
+        h = self.backbone.run(x, hook=self._hook(z, self._positions(prefix.shape[1], anchor_pos), image=prompt_image))
         return self.backbone.logits(h[:, prefix.shape[1] :])
 
     def loss(
@@ -266,110 +277,23 @@ class SkeletonGenerator(nn.Module):
         tokens: torch.Tensor,
         prompt_tokens: torch.Tensor | None = None,
         anchor_pos: torch.Tensor | None = None,
+        prompt_image: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Next-token cross-entropy of full sequences (B, T) ``[BOS … EOS PAD…]``, PAD ignored.
 
-        ``anchor_pos`` (B, T, 3) is aligned with ``tokens`` (see `forward`).
+        ``anchor_pos`` (B, T, 3) is aligned with ``tokens``; ``prompt_image`` as in `forward`.
         """
         pos = None if anchor_pos is None else anchor_pos[:, :-1]
-        logits = self.forward(shape_latents, tokens[:, :-1], prompt_tokens, pos)
+        logits = self.forward(shape_latents, tokens[:, :-1], prompt_tokens, pos, prompt_image)
         return next_token_loss(logits, tokens[:, 1:], self.config.backbone.pad_id)
 
     # ------------------------------------------------------------------------------------- decoding
 
-    @torch.no_grad()
     def generate_tokens(
-        self,
-        shape_latents: torch.Tensor,
-        prompt_tokens: torch.Tensor | None = None,
-        *,
-        greedy: bool = True,
-        temperature: float = 1.0,
-        top_k: int = 0,
-        top_p: float = 1.0,
-        seed: int = 0,
-        max_joints: int | None = None,
-        use_cache: bool = True,
-        project: Projector | None = None,
+        self, shape_latents: torch.Tensor, prompt_tokens: torch.Tensor | None = None, **decode
     ) -> list[int]:
         """Decode one token sequence ``[BOS, …, EOS]``; see `generate` for the arguments."""
-        if shape_latents.ndim == 2:
-            shape_latents = shape_latents[None]
-        if prompt_tokens is not None and prompt_tokens.ndim == 2:
-            prompt_tokens = prompt_tokens[None]
-        if shape_latents.shape[0] != 1 or (prompt_tokens is not None and prompt_tokens.shape[0] != 1):
-            raise RigError("generate decodes one mesh at a time; pass a batch of size 1.")
-        if not greedy and temperature <= 0:
-            raise RigError(f"temperature must be positive for sampling; got {temperature}.")
-        b = self.config.backbone
-        max_joints = MAX_JOINTS if max_joints is None else int(max_joints)
-        if not 1 <= max_joints <= MAX_JOINTS:
-            raise RigError(f"max_joints must lie in [1, {MAX_JOINTS}]; got {max_joints}.")
-        grammar = SkeletonTokenizer(max_joints).grammar()
-        if b.vocab_size != len(grammar.mask()):
-            raise RigError(
-                f"The backbone's vocabulary ({b.vocab_size}) is not the tokenizer's ({len(grammar.mask())})."
-            )
-        gen = torch.Generator().manual_seed(int(seed))  # CPU: the same seed gives the same skeleton anywhere
-        spatial = self.config.spatial and prompt_tokens is not None and len(self.adapters) > 0
-        if spatial and project is None:
-            raise RigError("A spatial skeleton generator needs the prompt view's projection (project=...).")
-        tracker, anchors = AnchorTracker(), []  # anchors: (u, v, visible) of each token so far
-
-        def add_anchor(tok: int) -> torch.Tensor:
-            p = tracker.step(tok)
-            row = np.zeros(3, np.float32) if p is None else np.asarray(project(p[None]), np.float32).reshape(3)
-            anchors.append(torch.from_numpy(row))
-            return torch.stack(anchors[-1:] if use_cache else anchors)[None]  # (1, n, 3)
-
-        z = None if prompt_tokens is None else self.encode_prompt(prompt_tokens, shape_latents)
-        prefix = self._prefix(shape_latents, z)
-        P = prefix.shape[1]
-        hook = self._hook(z, cached=use_cache)
-        caches = [{} for _ in self.backbone.blocks] if use_cache else None
-        tokens = [b.bos_id]
-        grammar.step(b.bos_id)
-        cover_state = None
-        if spatial:
-            hook.pos = self._positions(P, add_anchor(b.bos_id).to(prefix))
-            hook.cover, cover_state = self._coverage(hook.pos)
-        x = torch.cat([prefix, self.backbone.embed_tokens(torch.tensor([tokens], device=prefix.device))], dim=1)
-        h = self.backbone.run(x, caches=caches, hook=hook)[0, -1]  # (D,)
-        seen: dict[tuple[int, int], list[int]] = {}  # (x, y) bins of complete joints → their z bins
-        while True:
-            mask = torch.from_numpy(grammar.mask().copy())
-            if grammar.pending == 1:
-                # The next token closes a joint. Two joints in one bin are one joint, and an AR model that
-                # starts repeating itself would loop until max_tokens: never emit a joint twice.
-                repeats = seen.get((tokens[-2], tokens[-1]))
-                if repeats and mask[: b.pad_id].sum() > len(repeats):
-                    mask[repeats] = False
-            if grammar.at_joint_boundary and len(tokens) + MAX_BONE_TOKENS + 1 > b.max_tokens:
-                mask = torch.zeros_like(mask)  # another bone might not fit the position table: stop here
-                mask[b.eos_id] = True
-            if not mask.any():
-                raise RigError(f"Skeleton decoding reached a state with no allowed token after {len(tokens)} tokens.")
-            logits = self.backbone.logits(h).float().cpu()  # (V,)
-            tok = _pick(logits, mask, greedy=greedy, temperature=temperature, top_k=top_k, top_p=top_p, gen=gen)
-            closes_joint = grammar.pending == 1
-            grammar.step(tok)
-            tokens.append(tok)
-            if closes_joint:
-                seen.setdefault((tokens[-3], tokens[-2]), []).append(tok)
-            if tok == b.eos_id:
-                return tokens
-            if len(tokens) >= b.max_tokens:
-                raise RigError(f"Skeleton decoding ran past max_tokens={b.max_tokens} without closing the tree.")
-            if spatial:
-                pos = add_anchor(tok).to(prefix)
-                hook.pos = pos if use_cache else self._positions(P, pos)
-                hook.cover, cover_state = self._coverage(hook.pos, cover_state if use_cache else None)
-            if use_cache:
-                x = self.backbone.embed_tokens(torch.tensor([[tok]], device=prefix.device), len(tokens) - 1)
-                h = self.backbone.run(x, caches=caches, hook=hook)[0, -1]
-            else:  # recompute the whole sequence: the reference the KV cache must match
-                x = torch.cat([prefix, self.backbone.embed_tokens(torch.tensor([tokens], device=prefix.device))], 1)
-                h = self.backbone.run(x, hook=hook)[0, -1]
+        return decode_tokens(self, shape_latents, prompt_tokens, **decode)
 
     def generate(
         self,
@@ -384,6 +308,7 @@ class SkeletonGenerator(nn.Module):
         max_joints: int | None = None,
         use_cache: bool = True,
         project: Projector | None = None,
+        prompt_image: torch.Tensor | None = None,
     ) -> Skeleton:
         """Generate a skeleton in the [-1, 1] frame.
 
@@ -400,6 +325,8 @@ class SkeletonGenerator(nn.Module):
             use_cache: KV-cache decoding (default); False recomputes the full sequence every step.
             project: ``(N, 3) points -> (N, 3) (u, v, visible)`` in the prompt's view (for instance
                 `viprig.prompts.positions.view_positions` bound to the view); required by a ``spatial``
+                model with a prompt.
+            prompt_image: (1, 3, H, W) or (3, H, W) prompt image in [0, 1]; required by a ``sketch_read``
                 model with a prompt.
 
         Returns:
@@ -419,31 +346,29 @@ class SkeletonGenerator(nn.Module):
             max_joints=max_joints,
             use_cache=use_cache,
             project=project,
+            prompt_image=prompt_image,
         )
         return SkeletonTokenizer(max_joints or MAX_JOINTS).decode(tokens)
 
 
-def _pick(
-    logits: torch.Tensor,  # (V,)
-    mask: torch.Tensor,  # (V,) bool, True = allowed
-    *,
-    greedy: bool,
-    temperature: float,
-    top_k: int,
-    top_p: float,
-    gen: torch.Generator,
-) -> int:
-    logits = logits.masked_fill(~mask, float("-inf"))
-    if greedy:
-        return int(logits.argmax())
-    logits = logits / temperature
-    if top_k > 0:
-        kth = torch.topk(logits, min(top_k, int(mask.sum()))).values[-1]
-        logits = logits.masked_fill(logits < kth, float("-inf"))
-    probs = torch.softmax(logits, dim=-1)
-    if top_p < 1.0:
-        sorted_p, order = probs.sort(descending=True)
-        # drop a token when the mass before it already reaches top_p (the most likely one always stays)
-        drop = (sorted_p.cumsum(0) - sorted_p) >= top_p
-        probs = probs.scatter(0, order, sorted_p.masked_fill(drop, 0.0))
-    return int(torch.multinomial(probs, 1, generator=gen))
+class _AdapterHook:
+    """The backbone hook of one prompt: the adapter after each of its layers, at the rows' positions."""
+
+    def __init__(self, gen: SkeletonGenerator, z: torch.Tensor, image: torch.Tensor | None, cached: bool) -> None:
+        self.gen, self.z, self.image = gen, z, image
+        self.token_pos = gen.resampler.token_positions()
+        self.kv = {key: ad.attn.context_kv(z) for key, ad in gen.adapters.items()} if cached else {}
+        self.pos = self.cover = self.local = None
+
+    def at(self, pos: torch.Tensor | None, cover: torch.Tensor | None = None) -> None:
+        """Set the rows' positions (B, N, 3) and coverage (B, N, K), and read the sketch around them."""
+        read = self.gen.image_read
+        self.pos, self.cover = pos, cover
+        self.local = None if read is None or pos is None or self.image is None else read(self.image, pos)
+
+    def __call__(self, i: int, h: torch.Tensor) -> torch.Tensor:
+        key = str(i)
+        if key not in self.gen.adapters:
+            return h
+        ad = self.gen.adapters[key]
+        return ad(h, self.z, self.pos, self.token_pos, kv=self.kv.get(key), cover=self.cover, local=self.local)

@@ -232,9 +232,14 @@ class AdapterLoss(nn.Module):
         self.generator = generator
 
     def forward(
-        self, latents: torch.Tensor, tokens: torch.Tensor, prompt: torch.Tensor, anchors: torch.Tensor | None = None
+        self,
+        latents: torch.Tensor,
+        tokens: torch.Tensor,
+        prompt: torch.Tensor,
+        anchors: torch.Tensor | None = None,
+        image: torch.Tensor | None = None,  # (B, 3, H, W) prompt images, for sketch_read
     ) -> torch.Tensor:
-        return self.generator.loss(latents, tokens, prompt, anchors)
+        return self.generator.loss(latents, tokens, prompt, anchors, image)
 
 
 def build_generator(job: SkeletonAdaptersJob, backbone: SkeletonBackbone, media_dim: int) -> SkeletonGenerator:
@@ -259,19 +264,26 @@ def adapter_features(
     batch_size: int = 8,
     seqs: Sequence[torch.Tensor] | None = None,
     view_fn: ViewFn = default_prompt_view,
+    keep_images: bool = False,
 ) -> dict[str, torch.Tensor]:
     """Frozen outputs computed once: shape latents (S, L, Ds), E_vis tokens (S, P, M, C) and, when the
     token sequences ``seqs`` are given (spatial models), their anchors' positions in the prompt view
-    (S, T_max, 3), from ``view_fn`` (which must return the view ``prompt_fn`` draws in)."""
+    (S, T_max, 3), from ``view_fn`` (which must return the view ``prompt_fn`` draws in). With
+    ``keep_images`` (sketch-reading models) also the prompt images themselves, (S, P, 3, H, W) uint8."""
     from ..prompts.positions import anchor_positions
 
     points = point_features(samples, num_points, seed)
     latents = torch.cat([backbone.encode_shape(points[i : i + batch_size]) for i in range(0, len(points), batch_size)])
-    prompts = []
+    prompts, images = [], []
     for i, s in enumerate(tqdm(samples, desc="skeletal prompts", leave=False)):
         seeds = [seed * 1_000_003 + i * prompts_per_sample + k for k in range(prompts_per_sample)]
-        prompts.append(visual.encode(prompt_fn(s, seeds)))  # (P, M, C)
+        imgs = prompt_fn(s, seeds)  # (P, 3, H, W) in [0, 1]
+        prompts.append(visual.encode(imgs))  # (P, M, C)
+        if keep_images:
+            images.append((imgs * 255).round().to(torch.uint8))
     out = {"latents": latents, "prompts": torch.stack(prompts)}
+    if keep_images:
+        out["images"] = torch.stack(images)
     if seqs is not None:
         anchors = torch.zeros(len(samples), max(len(t) for t in seqs), 3)
         for i, (s, t) in enumerate(zip(samples, seqs, strict=True)):
@@ -313,13 +325,16 @@ def train_adapters(
     cache = Path(job.out) / "features.pt"
     stamp = {"backbone": str(job.backbone), "visual": str(job.visual), "data": str(job.data), "n": len(kept),
              "seed": job.train.seed, "prompts": job.prompts_per_sample, "spatial": gen.config.spatial}  # fmt: skip
+    reads = gen.config.sketch_read
+    if reads:
+        stamp["images"] = True  # older caches (no key) have no images
     if d.main:
         cached = torch.load(cache, weights_only=False) if cache.is_file() else None
         if cached is None or cached["stamp"] != stamp:
             feats = adapter_features(
                 kept, backbone, visual, num_points=backbone.config.shape.num_points,
                 prompts_per_sample=job.prompts_per_sample, seed=job.train.seed, prompt_fn=prompt_fn,
-                seqs=seqs if gen.config.spatial else None, view_fn=view_fn,
+                seqs=seqs if gen.config.spatial else None, view_fn=view_fn, keep_images=reads,
             )  # fmt: skip
             cache.parent.mkdir(parents=True, exist_ok=True)
             torch.save({"stamp": stamp, **feats}, cache)
@@ -334,6 +349,8 @@ def train_adapters(
         batch = {"latents": latents[s], "tokens": tokens, "prompt": prompts[s, [i % P for i in idx]]}
         if anchors is not None:
             batch["anchors"] = anchors[s, : tokens.shape[1]]
+        if reads:
+            batch["image"] = feats["images"][s, [i % P for i in idx]].float() / 255.0
         return batch
 
     summary = fit(

@@ -1,0 +1,151 @@
+"""Decoding of a `SkeletonGenerator`: grammar-constrained, seeded, one KV cache per layer, one mesh at a time.
+
+`SkeletonGenerator.generate_tokens` and `generate` call `decode_tokens`; it lives apart so the model file
+stays about the model. The loop keeps three things in step with the tokens: the grammar
+(`viprig.tokenizer.GrammarState`), the anchors of a spatial model (`viprig.tokenizer.AnchorTracker`, projected
+into the prompt view) and the adapters' view of them (the hook's ``at``), so every step reads what teacher
+forcing trained on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from ..errors import RigError
+from ..skeleton import MAX_JOINTS
+from ..tokenizer import AnchorTracker, SkeletonTokenizer
+
+MAX_BONE_TOKENS = 7  # BRANCH + 3 parent bins + 3 joint bins
+Projector = Callable[[np.ndarray], np.ndarray]  # (N, 3) model-frame points -> (N, 3) (u, v, visible) in the view
+
+
+@torch.no_grad()
+def decode_tokens(
+    model,
+    shape_latents: torch.Tensor,
+    prompt_tokens: torch.Tensor | None = None,
+    *,
+    greedy: bool = True,
+    temperature: float = 1.0,
+    top_k: int = 0,
+    top_p: float = 1.0,
+    seed: int = 0,
+    max_joints: int | None = None,
+    use_cache: bool = True,
+    project: Projector | None = None,
+    prompt_image: torch.Tensor | None = None,
+) -> list[int]:
+    """Decode one token sequence ``[BOS, …, EOS]`` of ``model`` (a `SkeletonGenerator`).
+
+    See `SkeletonGenerator.generate` for the arguments; raises `RigError` for bad ones or when decoding
+    cannot close the tree.
+    """
+    if shape_latents.ndim == 2:
+        shape_latents = shape_latents[None]
+    if prompt_tokens is not None and prompt_tokens.ndim == 2:
+        prompt_tokens = prompt_tokens[None]
+    if shape_latents.shape[0] != 1 or (prompt_tokens is not None and prompt_tokens.shape[0] != 1):
+        raise RigError("generate decodes one mesh at a time; pass a batch of size 1.")
+    if not greedy and temperature <= 0:
+        raise RigError(f"temperature must be positive for sampling; got {temperature}.")
+    b = model.config.backbone
+    max_joints = MAX_JOINTS if max_joints is None else int(max_joints)
+    if not 1 <= max_joints <= MAX_JOINTS:
+        raise RigError(f"max_joints must lie in [1, {MAX_JOINTS}]; got {max_joints}.")
+    grammar = SkeletonTokenizer(max_joints).grammar()
+    if b.vocab_size != len(grammar.mask()):
+        raise RigError(f"The backbone's vocabulary ({b.vocab_size}) is not the tokenizer's ({len(grammar.mask())}).")
+    gen = torch.Generator().manual_seed(int(seed))  # CPU: the same seed gives the same skeleton anywhere
+    spatial = model.config.spatial and prompt_tokens is not None and len(model.adapters) > 0
+    if spatial and project is None:
+        raise RigError("A spatial skeleton generator needs the prompt view's projection (project=...).")
+    if spatial and model.image_read is not None and prompt_image is None:
+        raise RigError("A sketch-reading skeleton generator needs the prompt image (prompt_image=...).")
+    image = None if prompt_image is None else (prompt_image if prompt_image.ndim == 4 else prompt_image[None])
+    tracker, anchors = AnchorTracker(), []  # anchors: (u, v, visible) of each token so far
+
+    def add_anchor(tok: int) -> torch.Tensor:
+        p = tracker.step(tok)
+        row = np.zeros(3, np.float32) if p is None else np.asarray(project(p[None]), np.float32).reshape(3)
+        anchors.append(torch.from_numpy(row))
+        return torch.stack(anchors[-1:] if use_cache else anchors)[None]  # (1, n, 3)
+
+    z = None if prompt_tokens is None else model.encode_prompt(prompt_tokens, shape_latents)
+    prefix = model._prefix(shape_latents, z)
+    P = prefix.shape[1]
+    hook = model._hook(z, cached=use_cache, image=None if image is None else image.to(prefix))
+    caches = [{} for _ in model.backbone.blocks] if use_cache else None
+    tokens = [b.bos_id]
+    grammar.step(b.bos_id)
+    cover_state = None
+    if spatial:
+        pos = model._positions(P, add_anchor(b.bos_id).to(prefix))
+        cover, cover_state = model._coverage(pos)
+        hook.at(pos, cover)
+    x = torch.cat([prefix, model.backbone.embed_tokens(torch.tensor([tokens], device=prefix.device))], dim=1)
+    h = model.backbone.run(x, caches=caches, hook=hook)[0, -1]  # (D,)
+    seen: dict[tuple[int, int], list[int]] = {}  # (x, y) bins of complete joints → their z bins
+    while True:
+        mask = torch.from_numpy(grammar.mask().copy())
+        if grammar.pending == 1:
+            # The next token closes a joint. Two joints in one bin are one joint, and an AR model that
+            # starts repeating itself would loop until max_tokens: never emit a joint twice.
+            repeats = seen.get((tokens[-2], tokens[-1]))
+            if repeats and mask[: b.pad_id].sum() > len(repeats):
+                mask[repeats] = False
+        if grammar.at_joint_boundary and len(tokens) + MAX_BONE_TOKENS + 1 > b.max_tokens:
+            mask = torch.zeros_like(mask)  # another bone might not fit the position table: stop here
+            mask[b.eos_id] = True
+        if not mask.any():
+            raise RigError(f"Skeleton decoding reached a state with no allowed token after {len(tokens)} tokens.")
+        logits = model.backbone.logits(h).float().cpu()  # (V,)
+        tok = pick_token(logits, mask, greedy=greedy, temperature=temperature, top_k=top_k, top_p=top_p, gen=gen)
+        closes_joint = grammar.pending == 1
+        grammar.step(tok)
+        tokens.append(tok)
+        if closes_joint:
+            seen.setdefault((tokens[-3], tokens[-2]), []).append(tok)
+        if tok == b.eos_id:
+            return tokens
+        if len(tokens) >= b.max_tokens:
+            raise RigError(f"Skeleton decoding ran past max_tokens={b.max_tokens} without closing the tree.")
+        if spatial:
+            pos = add_anchor(tok).to(prefix)
+            pos = pos if use_cache else model._positions(P, pos)
+            cover, cover_state = model._coverage(pos, cover_state if use_cache else None)
+            hook.at(pos, cover)
+        if use_cache:
+            x = model.backbone.embed_tokens(torch.tensor([[tok]], device=prefix.device), len(tokens) - 1)
+            h = model.backbone.run(x, caches=caches, hook=hook)[0, -1]
+        else:  # recompute the whole sequence: the reference the KV cache must match
+            x = torch.cat([prefix, model.backbone.embed_tokens(torch.tensor([tokens], device=prefix.device))], 1)
+            h = model.backbone.run(x, hook=hook)[0, -1]
+
+
+def pick_token(
+    logits: torch.Tensor,  # (V,)
+    mask: torch.Tensor,  # (V,) bool, True = allowed
+    *,
+    greedy: bool,
+    temperature: float,
+    top_k: int,
+    top_p: float,
+    gen: torch.Generator,
+) -> int:
+    logits = logits.masked_fill(~mask, float("-inf"))
+    if greedy:
+        return int(logits.argmax())
+    logits = logits / temperature
+    if top_k > 0:
+        kth = torch.topk(logits, min(top_k, int(mask.sum()))).values[-1]
+        logits = logits.masked_fill(logits < kth, float("-inf"))
+    probs = torch.softmax(logits, dim=-1)
+    if top_p < 1.0:
+        sorted_p, order = probs.sort(descending=True)
+        # drop a token when the mass before it already reaches top_p (the most likely one always stays)
+        drop = (sorted_p.cumsum(0) - sorted_p) >= top_p
+        probs = probs.scatter(0, order, sorted_p.masked_fill(drop, 0.0))
+    return int(torch.multinomial(probs, 1, generator=gen))
