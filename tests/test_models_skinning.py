@@ -316,6 +316,16 @@ def test_training_jobs_smoke(tmp_path):
     w = predict_weights(pred, v, v, s.skeleton, lat, vis.encode(torch.rand(1, 3, 64, 64)), positions=pos)
     assert w.shape == (len(v), 4)
 
+    ad_job.model = tiny_config("explicit", spatial=True, map_read=True, read_size=3)  # caches the images too
+    ad_job.out = str(tmp_path / "mr")
+    S.train_adapters(ad_job, samples, d=Dist(), prompt_fn=fake_prompts)
+    feats = torch.load(tmp_path / "mr" / "features.pt", weights_only=False)
+    assert feats["images"][0].shape == (2, 3, 64, 64) and feats["images"][0].dtype == torch.uint8
+    pred = load_pretrained(SkinningPredictor, tmp_path / "mr")
+    img = torch.rand(1, 3, 64, 64)
+    w = predict_weights(pred, v, v, s.skeleton, lat, vis.encode(img), positions=pos, prompt_image=img)
+    assert w.shape == (len(v), 4) and np.allclose(w.sum(1), 1, atol=1e-5)
+
 
 def test_prompt_grid_positions():
     from viprig.models.adapters import prompt_grid
@@ -472,8 +482,41 @@ def test_local_gamma_is_the_backbone_fresh_trains_every_part_and_keeps_edits_loc
             )
 
 
-@pytest.mark.parametrize("pixel_read", [False, True])
-def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatch, pixel_read):
+def test_map_read_is_the_backbone_fresh_trains_every_part_and_reads_only_near_each_point():
+    """The γ head's map read: identity at init, every part trains, and paint far from a point does not reach it."""
+    m = model("explicit", spatial=True, map_read=True, read_size=3, read_radii=(0.1,))
+    pts, joints, hops, mask, lat, tokens = batch()
+    pos = positions()
+    img = torch.rand(2, 3, 32, 32, generator=torch.Generator().manual_seed(4))
+    with torch.no_grad():
+        fresh = m(pts, joints, hops, mask, lat, tokens, **pos, prompt_image=img)
+        assert torch.equal(fresh, m.backbone(pts, joints, hops, mask, lat))
+    m.freeze_backbone()
+    m.train()
+    m.backbone.eval()
+    with torch.no_grad():
+        m.gamma_head.mlp[-1].weight.normal_()
+    q = torch.softmax(torch.randn(2, 150, 6), -1).masked_fill(~mask[:, None], 0)
+    log_w = m(pts, joints, hops, mask, lat, tokens, log=True, **pos, prompt_image=img)
+    kl_loss(log_w, q / q.sum(-1, keepdim=True), mask).backward()
+    for name, p in m.named_parameters():
+        assert (p.grad is not None and p.grad.abs().sum() > 0) == p.requires_grad, name
+    assert any(n.startswith("gamma_head.read.") for n, _ in m.named_parameters())
+    m.eval()
+    head, h = m.gamma_head, torch.randn(1, 2, 32)
+    rows = torch.tensor([[[-0.6, -0.6, 1.0], [0.6, 0.6, 1.0]]])
+    z = m.resampler(tokens[:1])
+    edited = img[:1].clone()
+    edited[..., 20:, 20:] = 1.0  # repaint the bottom-right corner, around the second point only
+    with torch.no_grad():
+        a, b = (head(h, z, rows, m.resampler.token_positions(), im) for im in (img[:1], edited))
+    assert a[0, 0] == b[0, 0] and a[0, 1] != b[0, 1]
+    with pytest.raises(ValueError, match="map_read"):
+        model("full", spatial=True, map_read=True)
+
+
+@pytest.mark.parametrize("kind", [{}, {"pixel_read": True}, {"variant": "explicit", "map_read": True}])
+def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatch, kind):
     """`Rigger.predict_skinning` hands a spatial model the positions of the view the prompt was drawn in."""
     import trimesh
     from test_baselines import tube
@@ -489,7 +532,8 @@ def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatc
     mesh = trimesh.Trimesh(V, F, process=False)
     sk = Skeleton(np.stack([np.zeros(3), np.linspace(-0.8, 0.8, 3), np.zeros(3)], 1), np.arange(3) - 1)
     torch.manual_seed(0)
-    cfg = tiny_config("full", spatial=True, num_queries=16, pixel_read=pixel_read)
+    kind = dict(kind)
+    cfg = tiny_config(kind.pop("variant", "full"), spatial=True, num_queries=16, **kind)
     cfg.backbone.shape.num_points = 64
     pred = SkinningPredictor(cfg).eval()  # a pixel-read model fails on 3-column positions: it runs only on 6
     vis = VisualEncoder(VisualEncoderConfig(hidden_size=VIS_DIM, num_layers=1, heads=2)).eval()
@@ -498,5 +542,10 @@ def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatc
     monkeypatch.setattr(positions, "prompt_positions", lambda *a, **k: seen.append(a[2]) or real(*a, **k))
     view = select_view(mesh, sk)[0]
     prompt = rigidity_prompt(mesh, bone_heat_weights(V, F, sk), view)
+    images = []
+    if cfg.map_read:  # a map-reading model gets the prompt image itself
+        read = pred.gamma_head.read
+        monkeypatch.setattr(read, "forward", lambda img, pos, f=read.forward: images.append(img) or f(img, pos))
     w = Rigger(skinning_model=pred, visual_encoder=vis).predict_skinning(mesh, sk, prompt, view)
     assert w.shape == (len(V), 3) and seen == [view]
+    assert bool(images) == cfg.map_read and all(im.shape == (1, 3, view.size, view.size) for im in images)

@@ -198,9 +198,11 @@ class Rigger:
             positions = prompt_positions(mesh, skeleton, view) if spatial else None  # where each point sits in the view
             if spatial and model.config.pixel_read:
                 positions = tuple(with_pixels(p, image) for p in positions)  # and the paint right there
+            reads = spatial and model.config.map_read
             w = predict_weights(
-                net, vertices, normals, skeleton, latents[0], tokens, prune=SKIN_PRUNE, positions=positions
-            )
+                net, vertices, normals, skeleton, latents[0], tokens, prune=SKIN_PRUNE, positions=positions,
+                prompt_image=_image_tensor(image) if reads else None,
+            )  # fmt: skip
         return check_weights(w, len(vertices), skeleton.num_joints)
 
     def rig(self, mesh: trimesh.Trimesh, skeleton_prompt=None, rigidity_prompt=None, view=None, seed: int = 0) -> Rig:

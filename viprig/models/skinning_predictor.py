@@ -31,6 +31,12 @@ own position row, not the prompt tokens, and no resampler is built. A point's mu
 its backbone features and the paint under it and nothing else, so a repaint changes the weights of the
 points under it and leaves every other point exactly as it was (edit locality by construction; hidden
 points read no paint and keep one learned multiplier).
+
+**Map read (``map_read=True``, explicit with spatial).** How blended a point should be depends on more than
+its own colour: how far it sits from the edge of its band. With ``map_read`` the γ head also embeds the
+painted map around the point (`viprig.models.adapters.ImageRead`, a small two-scale grid), so the model
+takes the prompt image itself next to its tokens (``prompt_image``). A repaint then reaches the points
+within the read's radius of it, and no others.
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .adapters import PIXEL_POS_DIM, POS_DIM, GatedAdapter, PerceiverResampler, SpatialQuery
+from .adapters import PIXEL_POS_DIM, POS_DIM, GatedAdapter, ImageRead, PerceiverResampler, SpatialQuery
 from .layers import Attention, FourierEmbed
 from .skinning_backbone import Injection, SkinningBackbone, SkinningBackboneConfig, joint_hops, joint_inputs
 
@@ -76,6 +82,8 @@ class SkinningPredictorConfig:
         pixel_read: position rows also carry the prompt's colour at the point (module docstring; spatial only).
         local_gamma: the explicit γ head reads only each point's own position row, not the prompt tokens
             (module docstring; explicit with pixel_read only).
+        map_read: the explicit γ head also reads the painted map around each point (module docstring;
+            explicit with spatial only): ``read_size`` samples per side at each half-width of ``read_radii``.
     """
 
     backbone: SkinningBackboneConfig = field(default_factory=SkinningBackboneConfig)
@@ -91,6 +99,9 @@ class SkinningPredictorConfig:
     pos_freqs: int = 4
     pixel_read: bool = False
     local_gamma: bool = False
+    map_read: bool = False
+    read_size: int = 9
+    read_radii: tuple[float, ...] = (0.04, 0.12)
 
     @property
     def pos_dim(self) -> int:
@@ -108,9 +119,10 @@ class GammaHead(nn.Module):
 
     def __init__(
         self, *, dim: int, prompt_dim: int, hidden: int, heads: int, spatial: bool = False, pos_freqs: int = 4,
-        pos_dim: int = POS_DIM, local: bool = False,
+        pos_dim: int = POS_DIM, local: bool = False, read: ImageRead | None = None,
     ) -> None:  # fmt: skip
         super().__init__()
+        self.read = read
         self.norm = nn.LayerNorm(dim)
         self.attn = None if local else Attention(dim=dim, heads=heads, context_dim=prompt_dim)
         width = dim if local else 2 * dim
@@ -129,8 +141,11 @@ class GammaHead(nn.Module):
         z: torch.Tensor | None,
         pos: torch.Tensor | None = None,
         token_pos: torch.Tensor | None = None,
-    ) -> torch.Tensor:  # (B, n, D), (B, K, P) or None -> (B, n)
+        image: torch.Tensor | None = None,
+    ) -> torch.Tensor:  # (B, n, D), (B, K, P) or None, (B, n, pos_dim), (K, 2), (B, 3, H, W) -> (B, n)
         hn, bias = self.norm(h), None
+        if self.read is not None and image is not None and pos is not None:
+            hn = hn + self.read(image, pos[..., :3])
         if self.attn is None:
             x = hn if pos is None else hn + self.embed(pos.to(hn.dtype))
         else:
@@ -159,6 +174,8 @@ class SkinningPredictor(nn.Module):
             raise ValueError("pixel_read needs spatial=True (the colour rides on the position rows)")
         if cfg.local_gamma and not (cfg.variant == "explicit" and cfg.pixel_read):
             raise ValueError("local_gamma needs variant='explicit' and pixel_read=True (it reads only the pixel)")
+        if cfg.map_read and not (cfg.variant == "explicit" and cfg.spatial):
+            raise ValueError("map_read needs variant='explicit' and spatial=True (the γ head reads at each point)")
         self.config = cfg
         d = cfg.backbone.dim
         self.backbone = SkinningBackbone(cfg.backbone)
@@ -182,6 +199,9 @@ class SkinningPredictor(nn.Module):
                 hidden=cfg.gamma_hidden,
                 heads=cfg.heads,
                 local=cfg.local_gamma,
+                read=ImageRead(dim=d, size=cfg.read_size, radii=tuple(cfg.read_radii), hidden=d)
+                if cfg.map_read
+                else None,
                 **where,
             )
             if cfg.variant == "explicit"
@@ -196,11 +216,14 @@ class SkinningPredictor(nn.Module):
     def trainable_parameters(self) -> list[nn.Parameter]:
         return [p for p in self.parameters() if p.requires_grad]
 
-    def injection(self, prompt_tokens: torch.Tensor | None) -> Injection | None:
+    def injection(
+        self, prompt_tokens: torch.Tensor | None, prompt_image: torch.Tensor | None = None
+    ) -> Injection | None:
         """Bind the resampled prompt to the adapters.
 
         Args:
             prompt_tokens: (B, M, vis_dim) `E_vis` tokens of the rigidity prompt, or None.
+            prompt_image: (B, 3, H, W) the prompt itself in [0, 1], read by a ``map_read`` model.
 
         Returns:
             An `Injection` for `SkinningBackbone.match`, or None (plain backbone) for no prompt.
@@ -212,7 +235,7 @@ class SkinningPredictor(nn.Module):
             z = self.resampler(prompt_tokens)  # (B, K, prompt_dim)
             zp = self.resampler.token_positions()  # (K, 2) or None
         fns = {name: (lambda h, pos, a=a: a(h, z, pos, zp)) for name, a in self.adapters.items()}
-        gamma = None if self.gamma_head is None else (lambda h, pos: self.gamma_head(h, z, pos, zp))
+        gamma = None if self.gamma_head is None else (lambda h, pos: self.gamma_head(h, z, pos, zp, prompt_image))
         return Injection(gamma=gamma, **fns)
 
     def match(
@@ -228,10 +251,11 @@ class SkinningPredictor(nn.Module):
         point_pos: torch.Tensor | None = None,
         ctx_pos: torch.Tensor | None = None,
         joint_pos: torch.Tensor | None = None,
+        prompt_image: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """From cached stream features (the adapter-training path); see `SkinningBackbone.match`."""
         return self.backbone.match(
-            f_p, f_j, mask, f_ctx=f_ctx, inject=self.injection(prompt_tokens), chunk=chunk, log=log,
+            f_p, f_j, mask, f_ctx=f_ctx, inject=self.injection(prompt_tokens, prompt_image), chunk=chunk, log=log,
             point_pos=point_pos, ctx_pos=ctx_pos, joint_pos=joint_pos,
         )  # fmt: skip
 
@@ -250,6 +274,7 @@ class SkinningPredictor(nn.Module):
         point_pos: torch.Tensor | None = None,
         context_pos: torch.Tensor | None = None,
         joint_pos: torch.Tensor | None = None,
+        prompt_image: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Skinning weights, conditioned on the rigidity prompt when given.
 
@@ -262,12 +287,14 @@ class SkinningPredictor(nn.Module):
             point_pos, context_pos, joint_pos: (B, n, 3) ``(u, v, visible)`` of the points, context points
                 and joints in the prompt view (`prompt_positions`); used by a ``spatial`` model, which
                 falls back to content-only attention without them.
+            prompt_image: (B, 3, H, W) the prompt in [0, 1], read by a ``map_read`` model.
 
         Returns:
             (B, N, J) weights (or log-weights).
         """
         return self.backbone(
-            points, joints, hops, mask, latents, context=context, inject=self.injection(prompt_tokens), chunk=chunk,
+            points, joints, hops, mask, latents, context=context, inject=self.injection(prompt_tokens, prompt_image),
+            chunk=chunk,
             log=log, point_pos=point_pos, context_pos=context_pos, joint_pos=joint_pos,
         )  # fmt: skip
 
@@ -292,6 +319,7 @@ def predict_weights(
     max_context: int = 8192,
     prune: float = 0.0,
     positions: tuple[np.ndarray, np.ndarray] | None = None,
+    prompt_image: torch.Tensor | None = None,
 ) -> np.ndarray:
     """Per-vertex skinning weights of one mesh, in bounded memory.
 
@@ -309,6 +337,7 @@ def predict_weights(
         positions: ``(vertex_pos (V, 3), joint_pos (J, 3))`` from `prompt_positions` for the view the
             prompt was drawn in (a ``spatial`` model needs them to tell which paint is whose); 6 columns
             for a ``pixel_read`` model (`with_pixels`).
+        prompt_image: (1, 3, H, W) the prompt in [0, 1], for a ``map_read`` model.
 
     Returns:
         (V, J) float32 weights, rows summing to 1.
@@ -338,6 +367,7 @@ def predict_weights(
         w = model(
             pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context=ctx, chunk=chunk,
             point_pos=p_pos, context_pos=ctx_pos, joint_pos=j_pos,
+            prompt_image=None if prompt_image is None else prompt_image.to(dev, dt),
         )  # fmt: skip
     else:
         w = model(pts, joints.to(dt), hops, mask, lat, context=ctx, chunk=chunk)

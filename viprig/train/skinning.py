@@ -318,8 +318,11 @@ class AdapterLoss(nn.Module):
         point_pos: torch.Tensor | None = None,  # (B, N, 3) (u, v, visible) in the prompt view
         joint_pos: torch.Tensor | None = None,  # (B, J, 3)
         point_weight: torch.Tensor | None = None,  # (B, N) loss weight of each point
+        image: torch.Tensor | None = None,  # (B, 3, H, W) the prompt images, for map_read
     ) -> torch.Tensor:
-        log_w = self.predictor.match(f_p, f_j, mask, prompt, log=True, point_pos=point_pos, joint_pos=joint_pos)
+        log_w = self.predictor.match(
+            f_p, f_j, mask, prompt, log=True, point_pos=point_pos, joint_pos=joint_pos, prompt_image=image
+        )
         return kl_loss(log_w, target, mask, point_weight)
 
 
@@ -344,8 +347,11 @@ def adapter_features(
     repaints_per_sample: int = 0,
     prompt_fn: PromptFn = default_rigidity_prompts,
     view_fn: Callable[[object], object] = default_view,
+    keep_images: bool = False,
 ) -> dict:
     """Frozen outputs computed once per sample: point/joint features, targets, positions and E_vis tokens.
+
+    With ``keep_images`` (``map_read`` models) also the prompt images, ``"images": [(P + R, 3, H, W) uint8]``.
 
     Returns:
         ``{"f_p": [(N, D) float16], "f_j": [(J, D)], "target": [(N, J)], "point_pos": [(N, 3)],
@@ -357,6 +363,7 @@ def adapter_features(
 
     ex = SkinExamples(samples, num_points, 1, seed)
     keys = ("f_p", "f_j", "target", "point_pos", "joint_pos", "point_rgb", "joint_rgb", "regions", "prompts")
+    keys += ("images",) if keep_images else ()
     out = {k: [] for k in keys}
     P, R = prompts_per_sample, repaints_per_sample
     for i, s in enumerate(tqdm(samples, desc="skinning features and prompts", leave=False)):
@@ -381,6 +388,8 @@ def adapter_features(
             rgb = np.stack([with_pixels(pos, im)[:, 3:] for im in images])  # (P + R, n, 3)
             out[key].append(torch.from_numpy(rgb).half())
         out["prompts"].append(visual.encode(images))  # (P + R, M, C)
+        if keep_images:
+            out["images"].append((images * 255).round().to(torch.uint8))
     out["prompts"] = torch.stack(out["prompts"])
     return out
 
@@ -419,12 +428,16 @@ def train_adapters(
     stamp = {"backbone": str(job.backbone), "visual": str(job.visual), "data": str(job.data), "n": len(samples),
              "seed": job.train.seed, "prompts": job.prompts_per_sample, "points": job.num_points,
              "repaints": job.repaints_per_sample, "format": 3}  # fmt: skip
+    reads = pred.config.map_read
+    if reads:
+        stamp["images"] = True  # older caches (no key) hold no images
     if d.main:
         cached = torch.load(cache, weights_only=False) if cache.is_file() else None
         if cached is None or cached["stamp"] != stamp:
             feats = adapter_features(
                 samples, backbone, visual, num_points=job.num_points, prompts_per_sample=job.prompts_per_sample,
                 seed=job.train.seed, repaints_per_sample=job.repaints_per_sample, prompt_fn=prompt_fn, view_fn=view_fn,
+                keep_images=reads,
             )  # fmt: skip
             cache.parent.mkdir(parents=True, exist_ok=True)
             torch.save({"stamp": stamp, **feats}, cache)
@@ -488,6 +501,8 @@ def train_adapters(
             batch["joint_pos"] = joint_pos
         if job.repaint_weight != 1.0:
             batch["point_weight"] = weight
+        if reads:
+            batch["image"] = torch.stack([feats["images"][s][k] for s, k in picks]).float() / 255.0
         return batch
 
     n = len(samples) * (P + R)
