@@ -19,13 +19,18 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from .report import record  # noqa: E402
 
-FUSIONS = ("prefix", "ca4", "ca2", "full", "spatial", "coverage")
-INJECTIONS = ("explicit", "no_point", "no_joint", "full", "pixel", "explicit_pixel")
+FUSIONS = ("prefix", "ca4", "ca2", "full", "spatial", "coverage", "sketch_read")
+INJECTIONS = ("explicit", "no_point", "no_joint", "full", "pixel", "explicit_pixel", "local_gamma", "sharp_repaints",
+              "map_read")  # fmt: skip
 LABELS = {  # our deviations from the paper
     "spatial": "full + spatial anchors",
     "coverage": "full + spatial anchors + coverage",
+    "sketch_read": "full + spatial anchors + sketch read",
     "pixel": "full + pixel read",
     "explicit_pixel": "explicit + pixel read",
+    "local_gamma": "explicit + pixel read, local γ",
+    "sharp_repaints": "explicit + pixel read, sharp repaints",
+    "map_read": "explicit + pixel read, sharp repaints + map read",
 }
 
 
