@@ -251,6 +251,7 @@ def test_training_jobs_smoke(tmp_path):
     from viprig.models.skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig
     from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
     from viprig.train import skinning as S
+    from viprig.train.skinning_adapters import train_adapters
     from viprig.train.loop import Dist, TrainConfig
 
     @dataclass
@@ -294,7 +295,7 @@ def test_training_jobs_smoke(tmp_path):
     ad_job.repaints_per_sample = 1
     ad_job.repaint_target = "current"  # the default "truth" is `sharpen_rows` without ``at``
     ad_job.model = tiny_config("no_joint", spatial=True)
-    summary = S.train_adapters(ad_job, samples, d=Dist(), prompt_fn=fake_prompts)
+    summary = train_adapters(ad_job, samples, d=Dist(), prompt_fn=fake_prompts)
     assert summary["steps"] == 3 and (tmp_path / "ad" / "log.jsonl").read_text().count("\n") == 3
     assert summary["num_examples"] == 2 * 2  # (1 GT prompt + 1 repaint) per sample
     feats = torch.load(tmp_path / "ad" / "features.pt", weights_only=False)
@@ -318,7 +319,7 @@ def test_training_jobs_smoke(tmp_path):
 
     ad_job.model = tiny_config("explicit", spatial=True, map_read=True, read_size=3)  # caches the images too
     ad_job.out = str(tmp_path / "mr")
-    S.train_adapters(ad_job, samples, d=Dist(), prompt_fn=fake_prompts)
+    train_adapters(ad_job, samples, d=Dist(), prompt_fn=fake_prompts)
     feats = torch.load(tmp_path / "mr" / "features.pt", weights_only=False)
     assert feats["images"][0].shape == (2, 3, 64, 64) and feats["images"][0].dtype == torch.uint8
     pred = load_pretrained(SkinningPredictor, tmp_path / "mr")
