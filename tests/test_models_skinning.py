@@ -251,8 +251,8 @@ def test_training_jobs_smoke(tmp_path):
     from viprig.models.skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig
     from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
     from viprig.train import skinning as S
-    from viprig.train.skinning_adapters import train_adapters
     from viprig.train.loop import Dist, TrainConfig
+    from viprig.train.skinning_adapters import train_adapters
 
     @dataclass
     class Sample:
@@ -412,22 +412,37 @@ def test_with_pixels_reads_the_colour_under_each_visible_point():
     np.testing.assert_allclose(with_pixels(pos, tensor), out, atol=1e-6)
 
 
-def test_pixel_read_fresh_is_the_backbone_and_every_part_trains():
-    m = model("full", spatial=True, pixel_read=True)
+def _fresh_is_the_backbone_and_every_trainable_part_learns(m: SkinningPredictor, open_up, **inputs) -> None:
+    """Identity at init; then, with ``open_up(m)`` leaving the identity init, every trainable part gets a gradient."""
     pts, joints, hops, mask, lat, tokens = batch()
-    pos = _with_rgb(positions())
     with torch.no_grad():
-        assert torch.equal(m(pts, joints, hops, mask, lat, tokens, **pos), m.backbone(pts, joints, hops, mask, lat))
+        fresh = m(pts, joints, hops, mask, lat, tokens, **inputs)
+        assert torch.equal(fresh, m.backbone(pts, joints, hops, mask, lat))
+        open_up(m)
     m.freeze_backbone()
     m.train()
     m.backbone.eval()
-    for a in m.adapters.values():
-        a.alpha.data.fill_(0.5)
-        a.beta.data.fill_(0.5)
     q = torch.softmax(torch.randn(2, 150, 6), -1).masked_fill(~mask[:, None], 0)
-    kl_loss(m(pts, joints, hops, mask, lat, tokens, log=True, **pos), q / q.sum(-1, keepdim=True), mask).backward()
+    log_w = m(pts, joints, hops, mask, lat, tokens, log=True, **inputs)
+    kl_loss(log_w, q / q.sum(-1, keepdim=True), mask).backward()
     for name, p in m.named_parameters():
         assert (p.grad is not None and p.grad.abs().sum() > 0) == p.requires_grad, name
+
+
+def _open_gates(m: SkinningPredictor) -> None:
+    for a in m.adapters.values():
+        a.alpha.fill_(0.5)
+        a.beta.fill_(0.5)
+
+
+def _perturb_gamma_head(m: SkinningPredictor) -> None:
+    m.gamma_head.mlp[-1].weight.normal_()  # the multiplier varies from point to point
+
+
+def test_pixel_read_fresh_is_the_backbone_and_every_part_trains():
+    _fresh_is_the_backbone_and_every_trainable_part_learns(
+        model("full", spatial=True, pixel_read=True), _open_gates, **_with_rgb(positions())
+    )
     with pytest.raises(ValueError, match="spatial"):
         model("full", spatial=False, pixel_read=True)
 
@@ -457,17 +472,7 @@ def test_local_gamma_is_the_backbone_fresh_trains_every_part_and_keeps_edits_loc
     assert m.resampler is None and m.gamma_head.attn is None
     pts, joints, hops, mask, lat, tokens = batch()
     pos = _with_rgb(positions())
-    with torch.no_grad():
-        assert torch.equal(m(pts, joints, hops, mask, lat, tokens, **pos), m.backbone(pts, joints, hops, mask, lat))
-    m.freeze_backbone()
-    m.train()
-    m.backbone.eval()
-    with torch.no_grad():
-        m.gamma_head.mlp[-1].weight.normal_()  # leave the exact-identity init so the multiplier varies
-    q = torch.softmax(torch.randn(2, 150, 6), -1).masked_fill(~mask[:, None], 0)
-    kl_loss(m(pts, joints, hops, mask, lat, tokens, log=True, **pos), q / q.sum(-1, keepdim=True), mask).backward()
-    for name, p in m.named_parameters():
-        assert (p.grad is not None and p.grad.abs().sum() > 0) == p.requires_grad, name
+    _fresh_is_the_backbone_and_every_trainable_part_learns(m, _perturb_gamma_head, **pos)
     m.eval()
     edited = {k: v.clone() for k, v in pos.items()}
     edited["point_pos"][:, :20, 3:] = torch.tensor([1.0, 0.0, 0.0])  # paint the first 20 points red
@@ -486,22 +491,9 @@ def test_local_gamma_is_the_backbone_fresh_trains_every_part_and_keeps_edits_loc
 def test_map_read_is_the_backbone_fresh_trains_every_part_and_reads_only_near_each_point():
     """The γ head's map read: identity at init, every part trains, and paint far from a point does not reach it."""
     m = model("explicit", spatial=True, map_read=True, read_size=3, read_radii=(0.1,))
-    pts, joints, hops, mask, lat, tokens = batch()
-    pos = positions()
+    tokens = batch()[-1]
     img = torch.rand(2, 3, 32, 32, generator=torch.Generator().manual_seed(4))
-    with torch.no_grad():
-        fresh = m(pts, joints, hops, mask, lat, tokens, **pos, prompt_image=img)
-        assert torch.equal(fresh, m.backbone(pts, joints, hops, mask, lat))
-    m.freeze_backbone()
-    m.train()
-    m.backbone.eval()
-    with torch.no_grad():
-        m.gamma_head.mlp[-1].weight.normal_()
-    q = torch.softmax(torch.randn(2, 150, 6), -1).masked_fill(~mask[:, None], 0)
-    log_w = m(pts, joints, hops, mask, lat, tokens, log=True, **pos, prompt_image=img)
-    kl_loss(log_w, q / q.sum(-1, keepdim=True), mask).backward()
-    for name, p in m.named_parameters():
-        assert (p.grad is not None and p.grad.abs().sum() > 0) == p.requires_grad, name
+    _fresh_is_the_backbone_and_every_trainable_part_learns(m, _perturb_gamma_head, **positions(), prompt_image=img)
     assert any(n.startswith("gamma_head.read.") for n, _ in m.named_parameters())
     m.eval()
     head, h = m.gamma_head, torch.randn(1, 2, 32)
