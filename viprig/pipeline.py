@@ -127,7 +127,8 @@ class Rigger:
         progress(0.2, "encoding the shape")
         with torch.inference_mode():
             latents = _shape_latents(model.backbone, mesh)
-            tokens = self._prompt_tokens(image)
+            pixels = None if image is None else _image_tensor(image)
+            tokens = self._prompt_tokens(pixels)
             progress(0.4, "generating joints")
             return model.generate(
                 latents,
@@ -139,7 +140,7 @@ class Rigger:
                 seed=int(seed),
                 max_joints=max_joints,
                 project=None if image is None else partial(view_positions, view),
-                prompt_image=_image_tensor(image) if image is not None and model.config.sketch_read else None,
+                prompt_image=pixels if model.config.sketch_read else None,
             )
 
     # ------------------------------------------------------------------ stage 2
@@ -190,7 +191,8 @@ class Rigger:
         progress(0.3, "encoding the shape")
         with torch.inference_mode():
             latents = _shape_latents(getattr(model, "backbone", model), mesh)
-            tokens = self._prompt_tokens(image)
+            pixels = None if image is None else _image_tensor(image)
+            tokens = self._prompt_tokens(pixels)
             progress(0.5, "predicting weights")
             normals = np.asarray(mesh.vertex_normals, np.float32)
             net = model if (tokens is not None or not isinstance(model, SkinningPredictor)) else model.backbone
@@ -201,7 +203,7 @@ class Rigger:
             reads = spatial and model.config.map_read
             w = predict_weights(
                 net, vertices, normals, skeleton, latents[0], tokens, prune=SKIN_PRUNE, positions=positions,
-                prompt_image=_image_tensor(image) if reads else None,
+                prompt_image=pixels if reads else None,
             )  # fmt: skip
         return check_weights(w, len(vertices), skeleton.num_joints)
 
@@ -212,13 +214,13 @@ class Rigger:
         weights = self.predict_skinning(mesh, skeleton, prompt=rigidity_prompt, view=view)
         return Rig(mesh=mesh, skeleton=skeleton, weights=weights)
 
-    def _prompt_tokens(self, image: Image.Image | None) -> torch.Tensor | None:
-
-        if image is None:
+    def _prompt_tokens(self, pixels: torch.Tensor | None) -> torch.Tensor | None:
+        """E_vis tokens of a prompt read by `_image_tensor` (None for no prompt)."""
+        if pixels is None:
             return None
         if self.visual_encoder is None:
             raise RigError("Prompts need the visual encoder weights, which are not installed.")
-        return self.visual_encoder.encode(_image_tensor(image))
+        return self.visual_encoder.encode(pixels)
 
 
 def _image_tensor(image: Image.Image) -> torch.Tensor:

@@ -252,13 +252,14 @@ class GatedAdapter(nn.Module):
         q, bias = self.norm(h), None
         if self.spatial is not None:
             q, bias = self.spatial.query(q, pos, token_pos)
-        if local is not None and self.local_out is not None:
+        reads = local is not None and self.local_out is not None
+        if reads:
             q = q + local
         if cover is not None and self.coverage:
             att = self._covered_attention(q, z, bias, kv, cover)
         else:
             att = self.attn(q, z, bias=bias, kv=kv)
-        if local is not None and self.local_out is not None:
+        if reads:
             att = att + self.local_out(local)
         h = h + self.alpha.tanh() * att
         return h + self.beta.tanh() * self.ff(h)
