@@ -184,8 +184,11 @@ class Rigger:
             return check_weights(w, len(vertices), skeleton.num_joints)
         import torch
 
+        from .models.level_match import spread_levels
         from .models.skinning_predictor import SkinningPredictor, predict_weights
+        from .prompts.drawing import lift_rigidity
         from .prompts.positions import prompt_positions, with_pixels
+        from .render import render_buffers
 
         model = self.skinning_model
         progress(0.3, "encoding the shape")
@@ -196,14 +199,21 @@ class Rigger:
             progress(0.5, "predicting weights")
             normals = np.asarray(mesh.vertex_normals, np.float32)
             net = model if (tokens is not None or not isinstance(model, SkinningPredictor)) else model.backbone
-            spatial = tokens is not None and isinstance(model, SkinningPredictor) and model.config.spatial
-            positions = prompt_positions(mesh, skeleton, view) if spatial else None  # where each point sits in the view
+            prompted = tokens is not None and isinstance(model, SkinningPredictor)
+            spatial = prompted and model.config.spatial
+            matched = prompted and model.config.level_match
+            buffers = render_buffers(mesh, view, color=False) if spatial or matched else None
+            positions = prompt_positions(mesh, skeleton, view, buffers) if spatial else None  # each point's place
             if spatial and model.config.pixel_read:
                 positions = tuple(with_pixels(p, image) for p in positions)  # and the paint right there
             reads = spatial and model.config.map_read
+            levels = None
+            if matched:  # the level painted over each vertex, and over the hidden ones the nearest visible level
+                painted = lift_rigidity(image, mesh, view, buffers=buffers)
+                levels = spread_levels(vertices, painted, buffers.visible_vertices(mesh.faces, len(vertices)))
             w = predict_weights(
                 net, vertices, normals, skeleton, latents[0], tokens, prune=SKIN_PRUNE, positions=positions,
-                prompt_image=pixels if reads else None,
+                prompt_image=pixels if reads else None, levels=levels,
             )  # fmt: skip
         return check_weights(w, len(vertices), skeleton.num_joints)
 

@@ -112,6 +112,10 @@ def run_skinning(args, splits) -> None:
     if args.shipped or not riggers:
         riggers["shipped"] = base
         methods["ViP-Rig (shipped)"] = lambda c: base.predict_skinning(c.mesh, c.skeleton, c.rigidity_prompt, c.view)
+        # what level matching adds, and what it does with nothing learned
+        for name, model in skn.level_match_variants(base.skinning_model).items():
+            riggers[name] = r = Rigger(skinning_model=model, visual_encoder=base.visual_encoder)
+            methods[name] = lambda c, r=r: r.predict_skinning(c.mesh, c.skeleton, c.rigidity_prompt, c.view)
     tables = {name: skn.table(skn.evaluate(methods, cases, name)) for name, cases in splits.items()}
     rows = []
     for name, r in riggers.items():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 
@@ -93,3 +94,20 @@ def edit_locality(predict: Callable[[Case, object], np.ndarray], cases: list[Cas
         np.mean([(r["entropy_drop"] >= 0.5) and (r["outside_inside_ratio"] <= 0.1) for r in rows])
     )
     return agg
+
+
+def level_match_variants(model) -> dict[str, object]:
+    """For a ``level_match`` predictor: the same weights without it, and the bare backbone with it.
+
+    The first row shows what level matching adds to the learned head; the second what it does alone
+    (fresh adapters are the identity, so that model is the backbone followed by level matching).
+    """
+    from ..models.skinning_predictor import SkinningPredictor
+
+    if not isinstance(model, SkinningPredictor) or not model.config.level_match:
+        return {}
+    without = SkinningPredictor(dataclasses.replace(model.config, level_match=False)).eval()
+    without.load_state_dict(model.state_dict())
+    alone = SkinningPredictor(model.config).eval()
+    alone.backbone.load_state_dict(model.backbone.state_dict())
+    return {"ViP-Rig (shipped) without level match": without, "backbone + level match (no learning)": alone}

@@ -37,6 +37,11 @@ its own colour: how far it sits from the edge of its band. With ``map_read`` the
 painted map around the point (`viprig.models.adapters.ImageRead`, a small two-scale grid), so the model
 takes the prompt image itself next to its tokens (``prompt_image``). A repaint then reaches the points
 within the read's radius of it, and no others.
+
+**Level matching (``level_match=True``, any variant).** After the network, each painted point whose weights
+are more or less blended than its painted level gets its own temperature that puts it in the level's band
+(`viprig.models.level_match`; hidden points take the level of the nearest visible one). It learns nothing
+and keeps every point's strongest joint; `predict_weights` applies it when given the painted levels.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ from torch import nn
 
 from .adapters import PIXEL_POS_DIM, POS_DIM, GatedAdapter, ImageRead, PerceiverResampler, SpatialQuery
 from .layers import Attention, FourierEmbed
+from .level_match import LEVEL_BANDS, match_levels
 from .skinning_backbone import Injection, SkinningBackbone, SkinningBackboneConfig, joint_hops, joint_inputs
 
 VARIANTS = ("full", "no_point", "no_joint", "explicit")
@@ -84,6 +90,8 @@ class SkinningPredictorConfig:
             (module docstring; explicit with pixel_read only).
         map_read: the explicit γ head also reads the painted map around each point (module docstring;
             explicit with spatial only): ``read_size`` samples per side at each half-width of ``read_radii``.
+        level_match: put each painted point's entropy in its level's band after the network (module docstring).
+        level_bands: the ``(low, high)`` normalized-entropy band of each level, rigid to flexible.
     """
 
     backbone: SkinningBackboneConfig = field(default_factory=SkinningBackboneConfig)
@@ -102,6 +110,8 @@ class SkinningPredictorConfig:
     map_read: bool = False
     read_size: int = 9
     read_radii: tuple[float, ...] = (0.04, 0.12)
+    level_match: bool = False
+    level_bands: tuple[tuple[float, float], ...] = LEVEL_BANDS
 
     @property
     def pos_dim(self) -> int:
@@ -320,6 +330,7 @@ def predict_weights(
     prune: float = 0.0,
     positions: tuple[np.ndarray, np.ndarray] | None = None,
     prompt_image: torch.Tensor | None = None,
+    levels: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per-vertex skinning weights of one mesh, in bounded memory.
 
@@ -338,6 +349,8 @@ def predict_weights(
             prompt was drawn in (a ``spatial`` model needs them to tell which paint is whose); 6 columns
             for a ``pixel_read`` model (`with_pixels`).
         prompt_image: (1, 3, H, W) the prompt in [0, 1], for a ``map_read`` model.
+        levels: (V,) painted rigidity level of each vertex (-1 none; hidden vertices already given theirs by
+            `spread_levels`), which a ``level_match`` model enforces with a prompt, after ``prune``.
 
     Returns:
         (V, J) float32 weights, rows summing to 1.
@@ -362,17 +375,23 @@ def predict_weights(
         idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))).to(dev)
         ctx = pts[:, idx]
         ctx_pos = None if p_pos is None else p_pos[:, idx]
+    matched = isinstance(model, SkinningPredictor) and model.config.level_match and prompt_tokens is not None
+    if matched and (levels is None or len(levels) != V):
+        raise ValueError(f"a level_match model needs the painted level of each of the {V} vertices (levels=...)")
     if isinstance(model, SkinningPredictor):
         pt = None if prompt_tokens is None else (prompt_tokens if prompt_tokens.dim() == 3 else prompt_tokens[None])
         w = model(
             pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context=ctx, chunk=chunk,
-            point_pos=p_pos, context_pos=ctx_pos, joint_pos=j_pos,
+            point_pos=p_pos, context_pos=ctx_pos, joint_pos=j_pos, log=matched,
             prompt_image=None if prompt_image is None else prompt_image.to(dev, dt),
         )  # fmt: skip
     else:
         w = model(pts, joints.to(dt), hops, mask, lat, context=ctx, chunk=chunk)
     w = w[0].float().cpu().numpy()
+    log_w, w = (w, np.exp(w)) if matched else (None, w)
     if prune > 0:
         w = np.where(w >= prune * w.max(1, keepdims=True), w, 0.0)
         w = w / w.sum(1, keepdims=True)
+    if matched:  # over the joints pruning left (or all of them where a blend is painted over a single one)
+        w = match_levels(w, levels, model.config.level_bands, unpruned_log=log_w)
     return w.astype(np.float32)

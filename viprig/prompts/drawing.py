@@ -71,7 +71,7 @@ def read_rigidity_drawing(drawing, background=None, size: int = 224) -> Image.Im
     return Image.fromarray(paint_levels(bg, levels))
 
 
-def lift_rigidity(image_or_drawing, mesh, view: View, background=None) -> np.ndarray:
+def lift_rigidity(image_or_drawing, mesh, view: View, background=None, *, buffers=None) -> np.ndarray:
     """Rigidity levels per mesh vertex from a rigidity prompt or drawing in ``view``.
 
     Each painted pixel votes for the nearest projected vertex of its visible face (weight 1) and, weakly
@@ -83,12 +83,13 @@ def lift_rigidity(image_or_drawing, mesh, view: View, background=None) -> np.nda
         mesh: the trimesh.
         view: the view it was drawn in.
         background: as in `read_rigidity_drawing`.
+        buffers: `render_buffers(mesh, view)` if the caller has them (only face ids are read).
 
     Returns:
         (V,) int8 levels in {-1 unseen, 0 rigid, 1 transitional, 2 flexible}.
     """
     pix, _ = _read_rigidity_levels(image_or_drawing, background, view.size, allow_empty=True)
-    buf = render_buffers(mesh, view, color=False)
+    buf = buffers if buffers is not None else render_buffers(mesh, view, color=False)
     rows, cols = np.nonzero((buf.face_id >= 0) & (pix >= 0))
     V = len(mesh.vertices)
     votes = np.zeros((V, 3))
