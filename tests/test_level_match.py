@@ -138,3 +138,25 @@ def test_level_match_config_round_trip(tmp_path):
     save_pretrained(m, m.config, tmp_path / "m")
     back = load_pretrained(SkinningPredictor, tmp_path / "m")
     assert back.config.level_match and back.config.level_bands == bands
+
+
+def test_bench_rows_for_level_matching_are_the_same_net_without_it_and_the_backbone_with_it():
+    from test_models_skinning import batch, tiny_config
+
+    from viprig.bench.skinning import backbone_with_level_match, with_level_match
+
+    torch.manual_seed(0)
+    m = SkinningPredictor(tiny_config("explicit", level_match=True)).eval()
+    torch.nn.init.normal_(m.gamma_head.mlp[-1].weight)  # a trained head: not the identity
+    without, alone = with_level_match(m, on=False), backbone_with_level_match(m)
+    assert not without.config.level_match and alone.config.level_match and m.config.level_match
+    sd = m.state_dict()
+    assert all(torch.equal(v, sd[k]) for k, v in without.state_dict().items())
+    pts, joints, hops, mask, lat, tokens = batch()
+    with torch.no_grad():
+        base = m.backbone(pts, joints, hops, mask, lat)
+        assert torch.equal(alone(pts, joints, hops, mask, lat, tokens), base)  # nothing learned: the backbone
+        assert not torch.equal(without(pts, joints, hops, mask, lat, tokens), base)
+        assert torch.equal(
+            with_level_match(without)(pts, joints, hops, mask, lat, tokens), m(pts, joints, hops, mask, lat, tokens)
+        )

@@ -6,7 +6,9 @@ the same budget, from ``--ablations DIR`` holding ``skeleton-{prefix,ca4,ca2,ful
 present: ``skeleton-spatial/`` and ``skeleton-coverage/`` (full fusion with spatial anchors, and with
 coverage too), ``skinning-pixel/`` and ``skinning-explicit_pixel/`` (spatial full / explicit with pixel
 read). ``--shipped`` adds a row for the shipped weights when they were trained apart from the ablations
-(longer, for instance).
+(longer, for instance). Level matching (`viprig.models.level_match`) learns nothing, so the skinning table
+also has each paper variant with it, and, for a level-matching shipped model, that model without it and
+the bare backbone with it.
 """
 
 from __future__ import annotations
@@ -90,6 +92,7 @@ def run_skeleton(args, splits) -> None:
 def run_skinning(args, splits) -> None:
     from .. import load
     from ..baselines import bone_heat_weights, gvb_weights
+    from ..models.skinning_predictor import VARIANTS
     from ..pipeline import Rigger
     from . import skinning as skn
 
@@ -104,18 +107,22 @@ def run_skinning(args, splits) -> None:
         "backbone alone (Puppeteer-style, no prompt)": lambda c: backbone_only.predict_skinning(c.mesh, c.skeleton),
     }
     riggers = {}
+    models = {}
     for name, model in _load_variants(Path(args.ablations), "skinning", INJECTIONS).items():
-        riggers[name] = r = Rigger(skinning_model=model, visual_encoder=base.visual_encoder)
-        methods[f"ViP-Rig {LABELS.get(name, name)}"] = lambda c, r=r: r.predict_skinning(
+        models[LABELS.get(name, name)] = model
+        if name in VARIANTS:  # level matching is a step after any network: the paper's variants with it too
+            models[f"{name} + level match"] = skn.with_level_match(model)
+    shipped = base.skinning_model
+    if args.shipped or not models:
+        models["(shipped)"] = shipped
+        if getattr(shipped.config, "level_match", False):  # what it adds, and what it does with nothing learned
+            models["(shipped) without level match"] = skn.with_level_match(shipped, on=False)
+            models["backbone + level match (no learning)"] = skn.backbone_with_level_match(shipped)
+    for label, model in models.items():
+        riggers[label] = r = Rigger(skinning_model=model, visual_encoder=base.visual_encoder)
+        methods[label if label.startswith("backbone") else f"ViP-Rig {label}"] = lambda c, r=r: r.predict_skinning(
             c.mesh, c.skeleton, c.rigidity_prompt, c.view
         )
-    if args.shipped or not riggers:
-        riggers["shipped"] = base
-        methods["ViP-Rig (shipped)"] = lambda c: base.predict_skinning(c.mesh, c.skeleton, c.rigidity_prompt, c.view)
-        # what level matching adds, and what it does with nothing learned
-        for name, model in skn.level_match_variants(base.skinning_model).items():
-            riggers[name] = r = Rigger(skinning_model=model, visual_encoder=base.visual_encoder)
-            methods[name] = lambda c, r=r: r.predict_skinning(c.mesh, c.skeleton, c.rigidity_prompt, c.view)
     tables = {name: skn.table(skn.evaluate(methods, cases, name)) for name, cases in splits.items()}
     rows = []
     for name, r in riggers.items():
@@ -124,7 +131,7 @@ def run_skinning(args, splits) -> None:
             splits["SynthRig test"][: args.n_edit],
         )
         rows.append(
-            [LABELS.get(name, name), loc["entropy_before"], loc["entropy_after"], loc["entropy_drop"], loc["l1_inside"],
+            [name, loc["entropy_before"], loc["entropy_after"], loc["entropy_drop"], loc["l1_inside"],
              loc["l1_outside"], loc["outside_inside_ratio"], loc["share_meeting_targets"], loc["n"]]
         )  # fmt: skip
     tables["edit locality (SynthRig test, one region repainted rigid)"] = {

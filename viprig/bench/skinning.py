@@ -96,18 +96,19 @@ def edit_locality(predict: Callable[[Case, object], np.ndarray], cases: list[Cas
     return agg
 
 
-def level_match_variants(model) -> dict[str, object]:
-    """For a ``level_match`` predictor: the same weights without it, and the bare backbone with it.
-
-    The first row shows what level matching adds to the learned head; the second what it does alone
-    (fresh adapters are the identity, so that model is the backbone followed by level matching).
-    """
+def with_level_match(model, on: bool = True):
+    """The same `SkinningPredictor` weights with level matching (`viprig.models.level_match`) on or off."""
     from ..models.skinning_predictor import SkinningPredictor
 
-    if not isinstance(model, SkinningPredictor) or not model.config.level_match:
-        return {}
-    without = SkinningPredictor(dataclasses.replace(model.config, level_match=False)).eval()
-    without.load_state_dict(model.state_dict())
-    alone = SkinningPredictor(model.config).eval()
-    alone.backbone.load_state_dict(model.backbone.state_dict())
-    return {"ViP-Rig (shipped) without level match": without, "backbone + level match (no learning)": alone}
+    out = SkinningPredictor(dataclasses.replace(model.config, level_match=on)).eval()
+    out.load_state_dict(model.state_dict())
+    return out
+
+
+def backbone_with_level_match(model):
+    """``model``'s frozen backbone followed by level matching, nothing learned (fresh adapters are the identity)."""
+    from ..models.skinning_predictor import SkinningPredictor
+
+    out = SkinningPredictor(dataclasses.replace(model.config, level_match=True)).eval()
+    out.backbone.load_state_dict(model.backbone.state_dict())
+    return out
