@@ -57,6 +57,7 @@ def run_speed(args) -> None:
     from ..baselines import bone_heat_weights, gvb_weights
     from ..mesh import prepare_mesh
     from ..models.sampling import surface_features
+    from ..prompts import rigidity_prompt
     from ..skeleton import Skeleton
     from ..synth import generate_character
 
@@ -91,6 +92,11 @@ def run_speed(args) -> None:
     if rigger.skinning_model is not None:
         t = _median_time(lambda: rigger.predict_skinning(mesh20k, skel60), 5)
         rows.append([f"skinning {len(mesh20k.vertices):,} vertices × 60 joints (no prompt)", t, "target ≤ 0.5 s"])
+        # with a rigidity painting: E_vis, the prompt-view positions and (shipped) level matching come on top
+        view = rigger.select_view(mesh20k, skel60)
+        painting = rigidity_prompt(mesh20k, rigger.predict_skinning(mesh20k, skel60), view)
+        t = _median_time(lambda: rigger.predict_skinning(mesh20k, skel60, painting, view), 3)
+        rows.append([f"skinning {len(mesh20k.vertices):,} vertices × 60 joints with a rigidity painting", t, ""])
     t_bh = _median_time(lambda: bone_heat_weights(sphere.vertices, sphere.faces, skel60), 1)
     t_gvb = _median_time(lambda: gvb_weights(sphere.vertices, sphere.faces, skel60), 1)
     rows += [

@@ -6,8 +6,10 @@ approaches that level; level matching then enforces it. Each point whose entropy
 level's band gets its own temperature, found by bisection, that puts the entropy on the band's nearest
 edge: ``w_i ∝ w_i^{s_i}`` (the paper's explicit variant rescales γ per point, and ``s_i`` is exactly such
 a rescale, solved rather than predicted). A temperature keeps the order of a point's joints, so the
-strongest joint never changes; points inside their band, unpainted points and one-joint rigs are left
-exactly as they were, so a repaint changes the points under it and no others.
+strongest joint never changes, and it keeps pruned (zero) weights at zero; points inside their band,
+unpainted points and one-joint rigs are left exactly as they were, so a repaint changes the points under
+it and no others. A blend painted over a point that pruning left with a single joint is matched over its
+few strongest unpruned joints instead.
 
 The painting only covers the visible side. `spread_levels` gives each hidden point the level of the
 nearest visible point, and none (-1) when that point is visible but unpainted, so a partial painting
