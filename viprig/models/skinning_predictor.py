@@ -392,6 +392,6 @@ def predict_weights(
     if prune > 0:
         w = np.where(w >= prune * w.max(1, keepdims=True), w, 0.0)
         w = w / w.sum(1, keepdims=True)
-    if matched:  # over the joints pruning left (or all of them where a blend is painted over a single one)
+    if matched:  # over the joints pruning left (the strongest few where a blend is painted over a single one)
         w = match_levels(w, levels, model.config.level_bands, unpruned_log=log_w)
     return w.astype(np.float32)
