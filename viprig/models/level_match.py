@@ -23,6 +23,7 @@ nearly one-hot) and flexible ones softened to ``H ≥ 0.3`` (``H ≥ 0.2``); see
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 # (low, high) normalized-entropy band of each level: rigid, transitional, flexible
 LEVEL_BANDS: tuple[tuple[float, float], ...] = ((0.0, 0.005), (0.05, 0.20), (0.30, 1.0))
@@ -126,8 +127,6 @@ def spread_levels(points: np.ndarray, levels: np.ndarray, visible: np.ndarray) -
     Returns:
         (N,) int8 levels: painted and visible points as given, hidden ones as their nearest visible point.
     """
-    from scipy.spatial import cKDTree  # imported here: with it loaded at start-up a 2-thread test run went flaky
-
     levels = np.asarray(levels, np.int8)
     visible = np.asarray(visible, bool) | (levels >= 0)
     out = levels.copy()
