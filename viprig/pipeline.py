@@ -141,6 +141,7 @@ class Rigger:
                 max_joints=max_joints,
                 project=None if image is None else partial(view_positions, view),
                 prompt_image=pixels if model.config.sketch_read else None,
+                guide=None if image is None else self._guide(mesh, image, view),
             )
 
     # ------------------------------------------------------------------ stage 2
@@ -223,6 +224,16 @@ class Rigger:
         skeleton = self.generate_skeleton(mesh, prompt=skeleton_prompt, view=view, seed=seed)
         weights = self.predict_skinning(mesh, skeleton, prompt=rigidity_prompt, view=view)
         return Rig(mesh=mesh, skeleton=skeleton, weights=weights)
+
+    def _guide(self, mesh: trimesh.Trimesh, image, view: View):
+        """The sketch guide of a drawn prompt when the skeleton model decodes with one (else None)."""
+        c = self.skeleton_model.config
+        if not c.sketch_guidance:
+            return None
+        from .sketch import sketch_guide
+
+        opts = {"sigma_uv": c.guide_sigma_uv, "sigma_depth": c.guide_sigma_depth, "eps": c.guide_eps}
+        return sketch_guide(mesh, image, view, **opts)
 
     def _prompt_tokens(self, pixels: torch.Tensor | None) -> torch.Tensor | None:
         """E_vis tokens of a prompt read by `_image_tensor` (None for no prompt)."""

@@ -17,6 +17,7 @@ from scipy import ndimage
 from scipy.sparse.csgraph import minimum_spanning_tree
 
 from .errors import RigError
+from .models.sketch_guidance import SketchGuide
 from .prompts.drawing import _as_array  # the drawing readers' validation: any image form, RigError otherwise
 from .prompts.skeletal import BONE_COLOR, JOINT_COLOR
 from .render import render_buffers
@@ -25,6 +26,9 @@ from .view import View
 
 COLOR_TOLERANCE = 60  # max L∞ distance (0–255) from a palette colour for a pixel to count as a stroke
 MIN_COVERAGE = 0.6  # share of a candidate bone's segment that must be covered by bone/joint ink
+SPLIT_BIAS = 0.0  # added to a blob's area ratio before rounding it to a dot count
+MAX_SPLIT = 12  # most dots one blob is read as
+MIN_ELONGATION = 1.25  # a blob rounder than this is one dot (two touching dots already give about 1.4)
 
 
 def parse_sketch(image: Image.Image | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -55,8 +59,13 @@ def parse_sketch(image: Image.Image | np.ndarray) -> tuple[np.ndarray, np.ndarra
             f"The skeleton sketch has {len(keep)} separate red dots; a skeleton has at most {MAX_JOINTS} joints. "
             "Draw one dot per joint (red is for joints only)."
         )
-    uv = np.array(ndimage.center_of_mass(joint_ink, labels, keep))[:, ::-1] + 0.5  # (row, col) → (u, v)
+    uv = _dot_centres(labels, keep, sizes[keep - 1])
     N = len(uv)
+    if N > MAX_JOINTS:
+        raise RigError(
+            f"The skeleton sketch reads as {N} joints (some red blobs look like several dots run together); a "
+            f"skeleton has at most {MAX_JOINTS}. Draw smaller, separate dots."
+        )
     if N == 1:
         return uv.astype(np.float32), np.zeros((0, 2), np.int64)
     ink = ndimage.binary_dilation(bone_ink | joint_ink, iterations=2)
@@ -75,6 +84,44 @@ def parse_sketch(image: Image.Image | np.ndarray) -> tuple[np.ndarray, np.ndarra
     tree = minimum_spanning_tree(cost).tocoo()
     edges = np.stack([tree.row, tree.col], 1).astype(np.int64)
     return uv.astype(np.float32), edges
+
+
+def _dot_centres(labels: np.ndarray, keep: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """(N, 2) pixel centres (u, v) of the joint dots; a blob of several dots drawn into each other gives several.
+
+    Dense chains (fingers, a detailed spine) run their dots together. A blob's dot count is its area over
+    a single dot's (the lower quartile of the blob areas, as most blobs are single dots), and its pixels
+    are split into that many clusters along the blob (k-means from quantiles of its principal axis).
+    """
+    unit = max(float(np.percentile(sizes, 25)), 1.0)
+    out = []
+    for lab, size in zip(keep, sizes, strict=True):
+        rc = np.argwhere(labels == lab).astype(np.float64) + 0.5  # (P, 2) row, col
+        k = int(np.clip(np.rint(size / unit + SPLIT_BIAS), 1, min(MAX_SPLIT, len(rc))))
+        if k > 1 and _elongation(rc) < MIN_ELONGATION:
+            k = 1  # a round blob is one big dot, however large the hand drew it
+        out.append(_kmeans_along(rc, k)[:, ::-1])
+    return np.concatenate(out).astype(np.float64)
+
+
+def _elongation(x: np.ndarray) -> float:
+    """sqrt of the ratio of principal variances of pixel positions ``x`` (P, 2); 1 for a disc."""
+    ev = np.linalg.eigvalsh(np.cov(x.T) + 1e-9 * np.eye(2))
+    return float(np.sqrt(ev[1] / max(ev[0], 1e-9)))
+
+
+def _kmeans_along(x: np.ndarray, k: int, iters: int = 10) -> np.ndarray:
+    """(k, 2) centres of ``x`` (P, 2): k-means seeded at quantiles of the principal axis (deterministic)."""
+    mean = x.mean(0)
+    if k == 1:
+        return mean[None]
+    axis = np.linalg.svd(x - mean, full_matrices=False)[2][0]
+    t = (x - mean) @ axis
+    c = mean + np.quantile(t, (np.arange(k) + 0.5) / k)[:, None] * axis
+    for _ in range(iters):
+        assign = ((x[:, None] - c[None]) ** 2).sum(-1).argmin(1)
+        c = np.stack([x[assign == j].mean(0) if (assign == j).any() else c[j] for j in range(k)])
+    return c
 
 
 def lift_sketch(
@@ -138,6 +185,33 @@ def sketch_skeleton(mesh: trimesh.Trimesh, prompt: Image.Image, view: View) -> S
         prompt = prompt.resize((view.size, view.size), Image.NEAREST)
     uv, edges = parse_sketch(prompt)
     return lift_sketch(mesh, view, uv, edges)
+
+
+def sketch_guide(mesh: trimesh.Trimesh, prompt: Image.Image, view: View, **options) -> SketchGuide:
+    """The drawn joints, lifted into the mesh, as a `SketchGuide` for sketch-guided decoding.
+
+    Args:
+        mesh: the mesh in the model frame.
+        prompt: the skeleton prompt image at ``view.size``.
+        view: the view it was drawn in.
+        **options: `SketchGuide` keywords (``sigma_uv``, ``sigma_depth``, ``eps``, …).
+
+    Returns:
+        A fresh guide for one decoding run.
+    """
+    if prompt.size != (view.size, view.size):
+        prompt = prompt.resize((view.size, view.size), Image.NEAREST)
+    uv, edges = parse_sketch(prompt)
+    joints = np.asarray(lift_sketch(mesh, view, uv, edges).joints, np.float64)  # in uv order
+    return SketchGuide(joints, edges, view_rays(view, joints), **options)
+
+
+def view_rays(view: View, points: np.ndarray) -> np.ndarray:
+    """(N, 3) unit directions from the camera through ``points`` (N, 3) in the model frame."""
+    if view.projection == "orthographic":
+        return np.broadcast_to(-view.rotation[2], np.shape(points)).copy()  # the camera looks down its −z
+    d = np.asarray(points, np.float64) - view.eye
+    return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
 
 
 def unproject(view: View, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:

@@ -8,7 +8,10 @@ coverage too), ``skinning-pixel/`` and ``skinning-explicit_pixel/`` (spatial ful
 read). ``--shipped`` adds a row for the shipped weights when they were trained apart from the ablations
 (longer, for instance). Level matching (`viprig.models.level_match`) learns nothing, so the skinning table
 also has each paper variant with it, and, for a level-matching shipped model, that model without it and
-the bare backbone with it.
+the bare backbone with it. Sketch-guided decoding (`viprig.models.sketch_guidance`) learns nothing either:
+the skeleton table has the bare backbone and the paper's ``full`` with it, and a guided shipped model
+without it; when the ablations were trained on another backbone than the shipped one, that backbone alone
+gets a row too.
 """
 
 from __future__ import annotations
@@ -78,13 +81,28 @@ def run_skeleton(args, splits) -> None:
         "backbone alone (UniRig-style, no prompt)": lambda c: backbone_only.generate_skeleton(c.mesh, view=c.view),
         "sketch lift (geometry only, no learning)": lambda c: sketch_skeleton(c.mesh, c.skeleton_prompt, c.view),
     }
-    for name, model in _load_variants(Path(args.ablations), "skeleton", FUSIONS).items():
+
+    def prompted(model):
         r = Rigger(skeleton_model=model, visual_encoder=base.visual_encoder)
-        methods[f"ViP-Rig {LABELS.get(name, name)}"] = lambda c, r=r: r.generate_skeleton(
-            c.mesh, c.skeleton_prompt, c.view
+        return lambda c: r.generate_skeleton(c.mesh, c.skeleton_prompt, c.view)
+
+    methods["backbone + sketch guidance (nothing learned)"] = prompted(sk.backbone_with_guidance(base.skeleton_model))
+    variants = _load_variants(Path(args.ablations), "skeleton", FUSIONS)
+    ref = base.skeleton_model.backbone.state_dict()
+    if any(any(not v.backbone.state_dict()[k].equal(t) for k, t in ref.items()) for v in variants.values()):
+        ablation_bb = Rigger(skeleton_model=next(iter(variants.values())), visual_encoder=base.visual_encoder)
+        methods["backbone alone (the ablation rows' backbone)"] = lambda c: ablation_bb.generate_skeleton(
+            c.mesh, view=c.view
         )
+    for name, model in variants.items():
+        methods[f"ViP-Rig {LABELS.get(name, name)}"] = prompted(model)
+        if name == "full":
+            methods["ViP-Rig full + sketch guidance"] = prompted(sk.with_guidance(model, True))
     if args.shipped or not any(m.startswith("ViP-Rig") for m in methods):
-        methods["ViP-Rig (shipped)"] = lambda c: base.generate_skeleton(c.mesh, c.skeleton_prompt, c.view)
+        methods["ViP-Rig (shipped)"] = prompted(base.skeleton_model)
+        if base.skeleton_model.config.sketch_guidance:
+            unguided = sk.with_guidance(base.skeleton_model, False)
+            methods["ViP-Rig (shipped) without sketch guidance"] = prompted(unguided)
     tables = {name: sk.table(sk.evaluate(methods, cases, name)) for name, cases in splits.items()}
     record("skeleton", tables, notes=args.note)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 
@@ -49,3 +50,22 @@ def table(results: dict[str, dict]) -> dict:
     ]
     cols = ["method", "CD-J2J %", "CD-J2B %", "CD-B2B %", "failures", "n", "prompt-following %", "s / mesh"]
     return {"columns": cols, "rows": rows}
+
+
+def with_guidance(model, on: bool = True):
+    """The same `SkeletonGenerator` weights with sketch-guided decoding on or off."""
+    from ..models.skeleton_generator import SkeletonGenerator
+
+    out = SkeletonGenerator(dataclasses.replace(model.config, sketch_guidance=on)).eval()
+    out.load_state_dict(model.state_dict())
+    return out
+
+
+def backbone_with_guidance(model):
+    """``model``'s frozen backbone decoded under sketch guidance, nothing learned (no adapters)."""
+    from ..models.skeleton_generator import SkeletonGenerator
+
+    fields = {f.name: getattr(model.config, f.name) for f in dataclasses.fields(model.config)}
+    fields.update(fusion="prefix", spatial=False, coverage=False, sketch_read=False, sketch_guidance=True)
+    del fields["backbone"]
+    return SkeletonGenerator.from_backbone(model.backbone, **fields).eval()

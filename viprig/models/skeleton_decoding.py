@@ -17,6 +17,7 @@ import torch
 from ..errors import RigError
 from ..skeleton import MAX_JOINTS
 from ..tokenizer import AnchorTracker, SkeletonTokenizer
+from .sketch_guidance import SketchGuide
 
 MAX_BONE_TOKENS = 7  # BRANCH + 3 parent bins + 3 joint bins
 Projector = Callable[[np.ndarray], np.ndarray]  # (N, 3) model-frame points -> (N, 3) (u, v, visible) in the view
@@ -37,6 +38,7 @@ def decode_tokens(
     use_cache: bool = True,
     project: Projector | None = None,
     prompt_image: torch.Tensor | None = None,
+    guide: SketchGuide | None = None,
 ) -> list[int]:
     """Decode one token sequence ``[BOS, …, EOS]`` of ``model`` (a `SkeletonGenerator`).
 
@@ -80,6 +82,8 @@ def decode_tokens(
     caches = [{} for _ in model.backbone.blocks] if use_cache else None
     tokens = [b.bos_id]
     grammar.step(b.bos_id)
+    if guide is not None:
+        guide.step(b.bos_id)
     cover_state = None
     if spatial:
         pos = model._positions(P, add_anchor(b.bos_id).to(prefix))
@@ -102,10 +106,14 @@ def decode_tokens(
         if not mask.any():
             raise RigError(f"Skeleton decoding reached a state with no allowed token after {len(tokens)} tokens.")
         logits = model.backbone.logits(h).float().cpu()  # (V,)
+        if guide is not None:
+            logits = logits + torch.from_numpy(guide.log_potential())
         tok = pick_token(logits, mask, greedy=greedy, temperature=temperature, top_k=top_k, top_p=top_p, gen=gen)
         closes_joint = grammar.pending == 1
         grammar.step(tok)
         tokens.append(tok)
+        if guide is not None:
+            guide.step(tok)
         if closes_joint:
             seen.setdefault((tokens[-3], tokens[-2]), []).append(tok)
         if tok == b.eos_id:

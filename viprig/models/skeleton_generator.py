@@ -48,6 +48,7 @@ from ..tokenizer import SkeletonTokenizer
 from .adapters import GatedAdapter, ImageRead, PerceiverResampler, sq_dist
 from .skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig, next_token_loss
 from .skeleton_decoding import Projector, decode_tokens
+from .sketch_guidance import SketchGuide
 
 FUSIONS = ("full", "ca2", "ca4", "prefix")
 
@@ -75,6 +76,9 @@ class SkeletonGeneratorConfig:
             docstring; spatial only).
         sketch_read: the adapters also read the prompt image around each token's anchor (module docstring;
             spatial only): ``read_size`` samples per side at each half-width of ``read_radii`` (image frame).
+        sketch_guidance: with a prompt, decode under `viprig.models.sketch_guidance` (the drawn joints
+            and bones as a product of experts with the logits; nothing learned); ``guide_sigma_uv`` /
+            ``guide_sigma_depth`` (bins) and ``guide_eps`` are its spreads and floor.
     """
 
     backbone: SkeletonBackboneConfig = field(default_factory=SkeletonBackboneConfig)
@@ -92,6 +96,10 @@ class SkeletonGeneratorConfig:
     sketch_read: bool = False
     read_size: int = 9
     read_radii: tuple[float, ...] = (0.08, 0.3)
+    sketch_guidance: bool = False
+    guide_sigma_uv: float = 0.7
+    guide_sigma_depth: float = 2.0
+    guide_eps: float = 1e-3
 
 
 def adapter_layers(fusion: str, depth: int) -> list[int]:
@@ -309,6 +317,7 @@ class SkeletonGenerator(nn.Module):
         use_cache: bool = True,
         project: Projector | None = None,
         prompt_image: torch.Tensor | None = None,
+        guide: SketchGuide | None = None,
     ) -> Skeleton:
         """Generate a skeleton in the [-1, 1] frame.
 
@@ -328,6 +337,9 @@ class SkeletonGenerator(nn.Module):
                 model with a prompt.
             prompt_image: (1, 3, H, W) or (3, H, W) prompt image in [0, 1]; required by a ``sketch_read``
                 model with a prompt.
+            guide: a fresh `viprig.models.sketch_guidance.SketchGuide` of the drawn joints, whose
+                log-potentials are added to the logits at every step (sketch-guided decoding); works with
+                or without ``prompt_tokens``.
 
         Returns:
             A valid `Skeleton` (joints numbered in sequence order, root 0).
@@ -347,6 +359,7 @@ class SkeletonGenerator(nn.Module):
             use_cache=use_cache,
             project=project,
             prompt_image=prompt_image,
+            guide=guide,
         )
         return SkeletonTokenizer(max_joints or MAX_JOINTS).decode(tokens)
 
