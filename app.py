@@ -40,8 +40,14 @@ SESSIONS = Path(tempfile.gettempdir()) / "viprig-sessions"
 DEFAULT_EXAMPLE = "synth_biped.glb"
 # Gradio recognizes a handler's progress parameter by this default and swaps in a fresh tracker per call.
 PROGRESS = gr.Progress()
-# How "Generate skeleton" turns the drawing into 3D: the learned stage 1, or the geometric lift (viprig.sketch).
-METHODS = ("learned model (ViP-Rig stage 1)", "geometric lift of the drawn joints")
+# How "Generate skeleton" turns the drawing into 3D: the learned stage 1 held to the drawn joints (sketch
+# guidance), the learned stage 1 as trained, or the geometric lift (viprig.sketch).
+METHODS = (
+    "learned model, held to the drawn joints",
+    "learned model, free",
+    "geometric lift of the drawn joints",
+)
+_METHOD_ARGS = ({"method": "model", "guidance": True}, {"method": "model", "guidance": False}, {"method": "lift"})
 log = logging.getLogger("viprig.app")
 
 
@@ -169,7 +175,9 @@ class Handlers:
         prompt = s.read_skeleton_pad(pad)
         progress(0.0, desc="Generating a skeleton from your drawing…")
         decode = _decode(seed, temperature, max_joints)
-        decode["method"] = "lift" if method == METHODS[1] else "model"
+        if method not in METHODS:
+            raise RigError(f"Unknown skeleton method {method!r}; choose one of {METHODS}.")
+        decode.update(_METHOD_ARGS[METHODS.index(method)])
         skeleton = self.rigger.generate_skeleton(s.mesh, prompt, s.view, progress=_report(progress), **decode)
         s.push(skeleton, "prompt")
         return self._refresh(s, f"Generated {skeleton.num_joints} joints from the drawing.", rigidity_pad=False)

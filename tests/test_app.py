@@ -184,3 +184,12 @@ def test_model_buttons_work_or_explain(client, files, tmp_path):
     for status in results:
         # Either the model ran, or the rigger's own message says why not (no weights yet).
         assert not status.startswith("**⚠") or ("weights" in status and "Traceback" not in status), status
+    import app
+
+    joints = {}
+    for m in app.METHODS:  # held to the drawing, free, and the geometric lift
+        status = c.predict(pad, 0, 0.0, 64, m, api_name="/generate")[0]
+        assert status.startswith("Generated"), (m, status)
+        joints[m] = int(status.split()[1])
+    held, _free, lift = app.METHODS
+    assert joints[held] == joints[lift] == rig.skeleton.num_joints, joints

@@ -82,6 +82,9 @@ def test_rig_from_a_drawn_prompt_writes_glb_and_rignet(files, capsys):
     assert out.read_bytes()[:4] == b"glTF" and list(rignet.glob("*_rig.txt")) and list(rignet.glob("*.obj"))
     assert main([*args, "-o", str(files["dir"] / "rig.txt")]) == 0
     assert (files["dir"] / "rig.txt").read_text().startswith("joints")
+    capsys.readouterr()
+    assert main([*args, "--free", "-o", str(files["dir"] / "free.glb")]) == 0  # the model as trained, unguided
+    assert "skeleton:" in capsys.readouterr().err
 
 
 def test_auto_rig_runs_or_says_why_not(files, capsys):

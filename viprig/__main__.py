@@ -65,6 +65,11 @@ def _parser() -> argparse.ArgumentParser:
     rig.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     rig.add_argument("--temperature", type=float, default=None, help="sampling temperature")
     rig.add_argument("--max-joints", type=int, default=None, help="upper bound on generated joints")
+    rig.add_argument(
+        "--free",
+        action="store_true",
+        help="decode the learned model as trained, not held to the drawn joints (no sketch guidance)",
+    )
     rig.add_argument("--rignet", type=Path, default=None, help="also write RigNet rig.txt + .obj into DIR")
     rig.add_argument("--weights", default=None, help="checkpoint folder (default: embedded weights)")
     rig.set_defaults(run=_rig)
@@ -133,6 +138,8 @@ def _rig(args: argparse.Namespace) -> None:
     skeleton_prompt = None if skeleton_drawing is None else read_skeleton_drawing(skeleton_drawing, size=view.size)
     rigidity_prompt = None if rigidity_drawing is None else read_rigidity_drawing(rigidity_drawing, size=view.size)
     decode = {k: v for k, v in (("temperature", args.temperature), ("max_joints", args.max_joints)) if v is not None}
+    if args.free:
+        decode["guidance"] = False
 
     start = time.perf_counter()
     skeleton = rigger.generate_skeleton(mesh, prompt=skeleton_prompt, view=view, seed=args.seed, **decode)

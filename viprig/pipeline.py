@@ -84,6 +84,7 @@ class Rigger:
         top_p: float = 1.0,
         max_joints: int | None = DEFAULT_MAX_JOINTS,
         method: str = "model",
+        guidance: bool | None = None,
         progress: Progress = _no_progress,
     ) -> Skeleton:
         """Stage 1: a skeleton for ``mesh`` that follows the skeletal ``prompt``.
@@ -98,6 +99,8 @@ class Rigger:
             max_joints: stop after this many joints.
             method: ``"model"`` (the learned stage 1) or ``"lift"`` (lift the drawn joints into the mesh
                 geometrically, `viprig.sketch`; needs a prompt, ignores the decoding options).
+            guidance: with a prompt, hold the learned model to the drawn joints and bones
+                (`viprig.models.sketch_guidance`); None takes the weights' setting (on for the shipped ones).
             progress: ``progress(fraction, message)`` callback.
 
         Returns:
@@ -141,7 +144,7 @@ class Rigger:
                 max_joints=max_joints,
                 project=None if image is None else partial(view_positions, view),
                 prompt_image=pixels if model.config.sketch_read else None,
-                guide=None if image is None else self._guide(mesh, image, view),
+                guide=None if image is None else self._guide(mesh, image, view, guidance),
             )
 
     # ------------------------------------------------------------------ stage 2
@@ -225,10 +228,10 @@ class Rigger:
         weights = self.predict_skinning(mesh, skeleton, prompt=rigidity_prompt, view=view)
         return Rig(mesh=mesh, skeleton=skeleton, weights=weights)
 
-    def _guide(self, mesh: trimesh.Trimesh, image, view: View):
-        """The sketch guide of a drawn prompt when the skeleton model decodes with one (else None)."""
+    def _guide(self, mesh: trimesh.Trimesh, image, view: View, on: bool | None):
+        """The sketch guide of a drawn prompt when decoding is guided (``on``, or the weights' setting)."""
         c = self.skeleton_model.config
-        if not c.sketch_guidance:
+        if not (c.sketch_guidance if on is None else on):
             return None
         from .sketch import sketch_guide
 

@@ -57,7 +57,7 @@ def run_speed(args) -> None:
     from ..baselines import bone_heat_weights, gvb_weights
     from ..mesh import prepare_mesh
     from ..models.sampling import surface_features
-    from ..prompts import rigidity_prompt
+    from ..prompts import rigidity_prompt, skeleton_prompt
     from ..skeleton import Skeleton
     from ..synth import generate_character
 
@@ -84,6 +84,14 @@ def run_speed(args) -> None:
             [f"skeleton decoding, recompute prefix ({n} tokens)", t_nocache, speedup],
             [f"skeleton incl. shape encoding ({sk.num_joints} joints)", t_shape + t_cache, "target ≤ 0.5 s, 60 joints"],
         ]
+        # from a drawing, end to end: reading the sketch, E_vis, the lift for the guide, shape encoding, decoding
+        rig = max(ch.variants, key=lambda v: v.num_joints)
+        view = rigger.select_view(mesh, rig)
+        drawing = skeleton_prompt(mesh, rig, view)
+        t = _median_time(lambda: rigger.generate_skeleton(mesh, drawing, view), 2)
+        drawn = rigger.generate_skeleton(mesh, drawing, view)
+        how = "sketch-guided" if gen.config.sketch_guidance else "unguided"
+        rows.append([f"skeleton from a drawing, end to end ({drawn.num_joints} joints, {how})", t, ""])
     # ---- stage 2 on a 20k-vertex mesh with 60 joints
     sphere = prepare_mesh(trimesh.creation.icosphere(subdivisions=5))  # 10,242 vertices
     joints60 = np.stack([np.zeros(60), np.linspace(-0.9, 0.9, 60), np.zeros(60)], 1)
