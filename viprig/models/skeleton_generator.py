@@ -99,7 +99,7 @@ class SkeletonGeneratorConfig:
     sketch_guidance: bool = False
     guide_sigma_uv: float = 0.7
     guide_sigma_depth: float = 2.0
-    guide_eps: float = 1e-3
+    guide_eps: float = 1e-5
 
 
 def adapter_layers(fusion: str, depth: int) -> list[int]:

@@ -61,7 +61,7 @@ class SketchGuide:
         *,
         sigma_uv: float = 0.7,
         sigma_depth: float = 2.0,
-        eps: float = 1e-3,
+        eps: float = 1e-5,
         stray: float = 0.1,
         claim_chi2: float = 16.0,
     ) -> None:
