@@ -140,3 +140,27 @@ def test_rigger_decodes_under_the_guide_when_the_config_asks():
     assert not off.config.sketch_guidance
     for (k, a), b in zip(gen.state_dict().items(), off.state_dict().values(), strict=True):
         assert torch.equal(a, b), k
+
+
+def test_the_end_waits_for_every_drawn_joint():
+    """EOS is all but forbidden while a drawn joint is left and reachable, up to twice the drawn count."""
+    from viprig.models.sketch_guidance import STOP_BLOCKED
+
+    p = dequantize(np.array([[100, 100, 128], [100, 160, 128]]))
+    g = _guide(p, [[0, 1]], eps=1e-5)
+    g.step(BOS)
+    for b in (100, 100, 128):  # the first drawn joint
+        g.log_potential()
+        g.step(b)
+    assert g.log_potential()[EOS] == STOP_BLOCKED
+    for _ in range(3):  # three joints the drawing does not explain, far from the second one
+        g.log_potential()
+        g.step(BRANCH)
+        for b in (100, 100, 128):  # hang them from the first joint
+            g.log_potential()
+            g.step(b)
+        for b in (20, 20, 20):
+            g.log_potential()
+            g.step(b)
+    assert len(g.joints) == 4 and not g.claimed[1]
+    assert g.log_potential()[EOS] == pytest.approx(np.log(1e-5))  # 2 × drawn reached: the decoder may stop

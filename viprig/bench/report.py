@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
+# RESULTS.md's order; "skeleton ablations" keeps an earlier run whose ablation weights were not kept
+SECTIONS = ("skeleton", "skeleton ablations", "skinning", "controllability", "speed", "data", "prompts", "app", "paper")
 
 
 def machine() -> str:
@@ -101,7 +103,7 @@ def _cell(v) -> str:
 
 def render_markdown(data: dict) -> str:
     """The whole RESULTS.md from the JSON store (sections in a fixed order, unknown ones last)."""
-    order = ["skeleton", "skinning", "controllability", "speed", "data", "prompts", "app", "paper"]
+    order = SECTIONS
     out = [
         "# ViP-Rig results",
         "",

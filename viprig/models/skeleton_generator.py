@@ -97,8 +97,8 @@ class SkeletonGeneratorConfig:
     read_size: int = 9
     read_radii: tuple[float, ...] = (0.08, 0.3)
     sketch_guidance: bool = False
-    guide_sigma_uv: float = 0.7
-    guide_sigma_depth: float = 2.0
+    guide_sigma_uv: float = 0.5
+    guide_sigma_depth: float = 1.0
     guide_eps: float = 1e-5
 
 

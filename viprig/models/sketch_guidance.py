@@ -17,7 +17,8 @@ product of experts with the model:
   joint that claimed none, ε after a drawn tip);
 - ``BRANCH``: 1 when an unclaimed candidate hangs off an earlier decoded joint, else ε; its three parent
   bins are a mixture over the decoded joints that still have unclaimed neighbours;
-- ``EOS``: 1 once every drawn joint is claimed, else ε.
+- ``EOS``: 1 once every drawn joint is claimed, all but forbidden while a BRANCH can still reach an
+  unclaimed one (up to twice the drawn joint count), else ε.
 
 A completed joint claims its most likely candidate when it lies within ``claim_chi2`` (squared Mahalanobis
 distance) of it; a joint the sketch does not explain claims nothing. ε keeps every grammatical token
@@ -32,6 +33,7 @@ from ..errors import RigError
 from ..tokenizer import BOS, BRANCH, EOS, NUM_BINS, VOCAB_SIZE
 
 _BINS = np.arange(NUM_BINS, dtype=np.float64)
+STOP_BLOCKED = -1e4  # log φ(EOS) while the drawing still has joints to place: finite, never taken in practice
 
 
 def to_bin_space(points: np.ndarray) -> np.ndarray:
@@ -59,11 +61,11 @@ class SketchGuide:
         edges: np.ndarray,
         directions: np.ndarray,
         *,
-        sigma_uv: float = 0.7,
-        sigma_depth: float = 2.0,
+        sigma_uv: float = 0.5,
+        sigma_depth: float = 1.0,
         eps: float = 1e-5,
         stray: float = 0.1,
-        claim_chi2: float = 16.0,
+        claim_chi2: float = 36.0,
     ) -> None:
         pts = np.asarray(points, np.float64).reshape(-1, 3)
         d = np.asarray(directions, np.float64).reshape(-1, 3)
@@ -162,6 +164,14 @@ class SketchGuide:
         self.parent = len(self.joints) - 1
         self.phase = "boundary"
 
+    def _unfinished(self) -> float:
+        """log φ(EOS) while drawn joints are unclaimed: ε, and all but forbidden while a BRANCH can still
+        reach one and fewer than twice the drawn joints are out (a trained decoder can be sure enough of
+        stopping to outbid ε, and leaving out drawn joints is the one thing a user will not forgive)."""
+        if len(self._open()) and len(self.joints) < 2 * len(self.claimed):
+            return STOP_BLOCKED
+        return float(np.log(self.eps))
+
     # ------------------------------------------------------------------------------------- public
 
     def log_potential(self) -> np.ndarray:
@@ -175,7 +185,7 @@ class SketchGuide:
         if self.phase == "next":  # a chained child, a BRANCH or the end
             out[:NUM_BINS] = np.log(self._coordinate_potential())
             out[BRANCH] = np.log(1.0 if len(self._open()) else self.eps)
-            out[EOS] = np.log(1.0 if self.claimed.all() else self.eps)
+            out[EOS] = 0.0 if self.claimed.all() else self._unfinished()
         else:  # inside a joint or a BRANCH parent
             out[:NUM_BINS] = np.log(self._coordinate_potential())
         return out.astype(np.float32)
