@@ -2,6 +2,8 @@
 
     python tools/ship_checkpoints.py NAME=RUN_DIR ... --summary NAME="one line" --limitations NAME="text"
 
+``NAME=assets/checkpoints/NAME`` rewrites the card of weights already shipped (new benchmark numbers).
+
 Only ``config.json`` and ``model.safetensors`` are copied; the card (kept in config.json under
 ``card`` and rendered to README.md) gains a summary, where the weights came from, the benchmark numbers
 from ``docs/results.json`` when present, and the limitations, which must be stated honestly.
@@ -39,10 +41,15 @@ def main() -> None:
         name, run = pair.split("=", 1)
         src, dst = Path(run), ROOT / "assets/checkpoints" / name
         dst.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(src / "model.safetensors", dst / "model.safetensors")
+        recard = src.resolve() == dst.resolve()  # only the card changes: its run folder may be gone
+        if not recard:
+            shutil.copy2(src / "model.safetensors", dst / "model.safetensors")
         meta = json.loads((src / "config.json").read_text())
         card = dict(meta.get("card") or {})
-        card = {"summary": summaries.get(name, name), **card, "trained_from": str(run)}
+        card = {"summary": card.get("summary", name), **card}
+        card["summary"] = summaries.get(name, card["summary"])
+        if not recard:
+            card["trained_from"] = str(run)
         bench = {}
         for spec in quotes.get(name, []):
             section, table, prefix = spec.split(":", 2)

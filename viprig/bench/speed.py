@@ -16,6 +16,7 @@ import time
 import numpy as np
 import torch
 
+from ..tokenizer import EOS, VOCAB_SIZE
 from .report import record
 
 
@@ -42,6 +43,20 @@ w = rigger.predict_skinning(mesh, skel)
 hwm = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:"))
 print(json.dumps({"vertices": len(mesh.vertices), "peak_mb": hwm / 1024}))
 """
+
+
+class _NoEarlyEnd:
+    """A decoding guide that only forbids ``EOS`` until the grammar forces it at ``max_joints``."""
+
+    def __init__(self) -> None:
+        self._phi = np.zeros(VOCAB_SIZE, np.float32)
+        self._phi[EOS] = -1e4
+
+    def step(self, token: int) -> None:
+        pass
+
+    def log_potential(self) -> np.ndarray:
+        return self._phi
 
 
 def _peak_memory(subdiv: int) -> dict:
@@ -72,11 +87,12 @@ def run_speed(args) -> None:
             pts = torch.from_numpy(surface_features(mesh, gen.config.backbone.shape.num_points, 0))[None]
             t_shape = _median_time(lambda: gen.backbone.encode_shape(pts))
             lat = gen.backbone.encode_shape(pts)
-            toks = gen.generate_tokens(lat, None, max_joints=60)
+            full = {"max_joints": 60, "guide": _NoEarlyEnd()}  # the target is for 60 joints, wherever it would stop
+            toks = gen.generate_tokens(lat, None, **full)
             n = len(toks)
-            t_cache = _median_time(lambda: gen.generate_tokens(lat, None, max_joints=60), 2)
-            t_nocache = _median_time(lambda: gen.generate_tokens(lat, None, max_joints=60, use_cache=False), 1)
-            sk = gen.generate(lat, None, max_joints=60)
+            t_cache = _median_time(lambda: gen.generate_tokens(lat, None, **full), 2)
+            t_nocache = _median_time(lambda: gen.generate_tokens(lat, None, use_cache=False, **full), 1)
+            sk = gen.generate(lat, None, **full)
         speedup = f"KV cache speed-up {t_nocache / t_cache:.1f}x"
         rows += [
             ["shape encoding (2048 surface samples)", t_shape, ""],
