@@ -17,7 +17,7 @@ fi
 
 if [ ! -f tools/node_modules/gltf-validator/package.json ]; then
   echo "[setup] npm install gltf-validator"
-  (cd tools && npm install --silent --no-audit --no-fund gltf-validator@2.0.0-dev.3.10 >/dev/null)
+  (cd tools && npm install --silent --no-audit --no-fund --no-package-lock >/dev/null)  # the exact pin in tools/package.json
 fi
 
 if [ ! -x .venv/bin/python ]; then
