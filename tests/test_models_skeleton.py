@@ -478,7 +478,7 @@ def test_pipeline_gives_a_sketch_reading_generator_the_prompt_image(monkeypatch)
     vis = VisualEncoder(VisualEncoderConfig(hidden_size=MEDIA_DIM, num_layers=1, heads=2)).eval()
     seen = []
     real = ImageRead.forward
-    monkeypatch.setattr(ImageRead, "forward", lambda self, img, pos: seen.append(img) or real(self, img, pos))
+    monkeypatch.setattr(ImageRead, "forward", lambda self, img, pos, *a: seen.append(img) or real(self, img, pos, *a))
     view = select_view(mesh, sk)[0]
     out = Rigger(skeleton_model=gen, visual_encoder=vis).generate_skeleton(
         mesh, skeleton_prompt(mesh, sk, view), view, max_joints=6
@@ -486,3 +486,14 @@ def test_pipeline_gives_a_sketch_reading_generator_the_prompt_image(monkeypatch)
     assert isinstance(out, Skeleton) and seen
     img = seen[0]
     assert img.shape == (1, 3, view.size, view.size) and 0 <= img.min() and img.max() <= 1 and img.std() > 0
+
+
+def test_image_read_from_a_pooled_pyramid_is_the_same_read():
+    """Decoding pools the prompt once (`ImageRead.pyramid`); reading from it matches pooling at every call."""
+    from viprig.models.adapters import ImageRead
+
+    torch.manual_seed(0)
+    read = ImageRead(dim=16, size=5, radii=(0.08, 0.3), hidden=8).eval()
+    image = torch.rand(1, 3, 64, 64)
+    pos = torch.cat([torch.rand(1, 7, 2) * 2 - 1, (torch.rand(1, 7, 1) > 0.3).float()], -1)
+    assert torch.equal(read(image, pos), read(image, pos, read.pyramid(image)))

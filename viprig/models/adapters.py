@@ -182,21 +182,34 @@ class ImageRead(nn.Module):
             nn.Linear(3 * size * size * len(self.radii), hidden), nn.GELU(), nn.Linear(hidden, dim)
         )
 
-    def sample(self, image: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
-        """image (B, 3, H, W) in [0, 1], pos (B, N, 3) → (B, N, 3·R²·len(radii)) centred pixels (0 if not visible)."""
-        B, N = pos.shape[:2]
+    def pyramid(self, image: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """image (B, 3, H, W) → one copy per radius, average-pooled to that grid's spacing, centred on 0.
+
+        A decoder reads the same prompt at every step: it pools once and passes the result to `sample`.
+        """
         size = math.isqrt(self.offsets.shape[0])
-        reads = []
+        out = []
         for r in self.radii:
             pool = max(1, int(r * image.shape[-1] / max(size - 1, 1)))  # grid spacing in pixels
-            img = F.avg_pool2d(image, pool) if pool > 1 else image
+            out.append((F.avg_pool2d(image, pool) if pool > 1 else image) - 0.5)
+        return tuple(out)
+
+    def sample(
+        self, image: torch.Tensor, pos: torch.Tensor, pyramid: tuple[torch.Tensor, ...] | None = None
+    ) -> torch.Tensor:
+        """image (B, 3, H, W) in [0, 1], pos (B, N, 3) → (B, N, 3·R²·len(radii)) centred pixels (0 if not visible)."""
+        B, N = pos.shape[:2]
+        reads = []
+        for r, img in zip(self.radii, pyramid if pyramid is not None else self.pyramid(image), strict=True):
             grid = pos[..., None, :2].to(image.dtype) + r * self.offsets.to(image.dtype)  # (B, N, R², 2)
-            px = F.grid_sample(img - 0.5, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+            px = F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
             reads.append(px.permute(0, 2, 1, 3).reshape(B, N, -1))  # (B, N, 3R²)
         return torch.cat(reads, -1) * pos[..., 2:3].to(image.dtype)
 
-    def forward(self, image: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
-        return self.mlp(self.sample(image, pos)) * pos[..., 2:3].to(image.dtype)  # (B, N, dim)
+    def forward(
+        self, image: torch.Tensor, pos: torch.Tensor, pyramid: tuple[torch.Tensor, ...] | None = None
+    ) -> torch.Tensor:
+        return self.mlp(self.sample(image, pos, pyramid)) * pos[..., 2:3].to(image.dtype)  # (B, N, dim)
 
 
 class GatedAdapter(nn.Module):

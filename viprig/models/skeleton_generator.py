@@ -372,12 +372,14 @@ class _AdapterHook:
         self.token_pos = gen.resampler.token_positions()
         self.kv = {key: ad.attn.context_kv(z) for key, ad in gen.adapters.items()} if cached else {}
         self.pos = self.cover = self.local = None
+        read = gen.image_read
+        self.pyramid = None if read is None or image is None else read.pyramid(image)
 
     def at(self, pos: torch.Tensor | None, cover: torch.Tensor | None = None) -> None:
         """Set the rows' positions (B, N, 3) and coverage (B, N, K), and read the sketch around them."""
         read = self.gen.image_read
         self.pos, self.cover = pos, cover
-        self.local = None if read is None or pos is None or self.image is None else read(self.image, pos)
+        self.local = None if read is None or pos is None or self.image is None else read(self.image, pos, self.pyramid)
 
     def __call__(self, i: int, h: torch.Tensor) -> torch.Tensor:
         key = str(i)
