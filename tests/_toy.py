@@ -1,4 +1,4 @@
-"""A tiny rigged character for the app, CLI and plot tests: a bent tube on a three-joint chain."""
+"""Tiny characters for tests: a bent tube on a three-joint chain (app, CLI, plots) and a capsule cross (sketches)."""
 
 import numpy as np
 import trimesh
@@ -26,3 +26,15 @@ def toy_rig() -> Rig:
     upper = 1 / (1 + np.exp(-y / 0.15))
     weights = np.stack([1 - upper, upper, np.zeros_like(y)], 1)
     return Rig(mesh=mesh, skeleton=skeleton, weights=weights / weights.sum(1, keepdims=True))
+
+
+def cross() -> tuple[trimesh.Trimesh, Skeleton]:
+    """Two capsules crossed like a body and arms, with a six-joint tree: pelvis, spine, chest, two hands, head."""
+    body = trimesh.creation.capsule(height=1.4, radius=0.15)
+    body.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    arms = trimesh.creation.capsule(height=1.4, radius=0.12)
+    arms.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    arms.apply_translation([0, 0.4, 0])
+    mesh = prepare_mesh(trimesh.util.concatenate([body, arms]))
+    joints = [[0, -0.6, 0], [0, 0, 0], [0, 0.4, 0], [-0.6, 0.4, 0], [0.6, 0.4, 0], [0, 0.8, 0]]
+    return mesh, Skeleton(joints, [-1, 0, 1, 2, 2, 2])

@@ -1,12 +1,11 @@
 """Sketch parsing and lifting: a drawn skeleton comes back as the same tree inside the mesh."""
 
+import _toy
 import numpy as np
 import pytest
-import trimesh
 from PIL import Image
 
 from viprig import RigError, Skeleton
-from viprig.mesh import prepare_mesh
 from viprig.metrics import skeleton_cd
 from viprig.prompts.skeletal import JOINT_COLOR, skeleton_prompt
 from viprig.sketch import lift_sketch, parse_sketch, sketch_skeleton, unproject
@@ -15,16 +14,7 @@ from viprig.view import View
 
 @pytest.fixture(scope="module")
 def cross():
-    body = trimesh.creation.capsule(height=1.4, radius=0.15)
-    body.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
-    arms = trimesh.creation.capsule(height=1.4, radius=0.12)
-    arms.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
-    arms.apply_translation([0, 0.4, 0])
-    mesh = prepare_mesh(trimesh.util.concatenate([body, arms]))
-    skel = Skeleton(
-        [[0, -0.6, 0], [0, 0, 0], [0, 0.4, 0], [-0.6, 0.4, 0], [0.6, 0.4, 0], [0, 0.8, 0]], [-1, 0, 1, 2, 2, 2]
-    )
-    return mesh, skel
+    return _toy.cross()
 
 
 def _edge_set(skel: Skeleton) -> set:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-import trimesh
+from _toy import cross
 from test_models_skeleton import MEDIA_DIM, tiny_generator
 
 from viprig.errors import RigError
@@ -113,21 +113,13 @@ def test_guided_decoding_draws_the_sketch_with_an_untrained_backbone():
 
 def test_rigger_decodes_under_the_guide_when_the_config_asks():
     from viprig.bench.skeleton import backbone_with_guidance, with_guidance
-    from viprig.mesh import prepare_mesh
     from viprig.metrics import skeleton_cd
     from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
     from viprig.pipeline import Rigger
     from viprig.prompts import skeleton_prompt
     from viprig.view import View
 
-    body = trimesh.creation.capsule(height=1.4, radius=0.15)
-    body.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
-    arms = trimesh.creation.capsule(height=1.4, radius=0.12)
-    arms.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
-    arms.apply_translation([0, 0.4, 0])
-    mesh = prepare_mesh(trimesh.util.concatenate([body, arms]))
-    joints = [[0, -0.6, 0], [0, 0, 0], [0, 0.4, 0], [-0.6, 0.4, 0], [0.6, 0.4, 0], [0, 0.8, 0]]
-    sk = Skeleton(joints, [-1, 0, 1, 2, 2, 2])
+    mesh, sk = cross()
     view = View.canonical("front")
     prompt = skeleton_prompt(mesh, sk, view)
     vis = VisualEncoder(VisualEncoderConfig(hidden_size=MEDIA_DIM, num_layers=1, heads=2)).eval()
