@@ -109,21 +109,22 @@ class Rigger:
         _check_mesh(mesh)
         if method not in ("model", "lift"):
             raise RigError(f"Unknown skeleton method {method!r}; use 'model' or 'lift'.")
-        image = None
+        image = buffers = None
         if prompt is not None:
             from .prompts.drawing import read_skeleton_drawing
-            from .render import render
+            from .render import render_buffers
 
             view = view if view is not None else self.select_view(mesh)
             progress(0.1, "reading the sketch")
-            image = read_skeleton_drawing(prompt, background=render(mesh, view), size=view.size)
+            buffers = render_buffers(mesh, view)  # the background to read strokes off, and depth for the lift
+            image = read_skeleton_drawing(prompt, background=Image.fromarray(buffers.color), size=view.size)
         if self.skeleton_model is None or method == "lift":
             if image is None:
                 raise RigError("Auto rig needs the skeleton weights, which are not installed; draw a skeleton instead.")
             from .sketch import sketch_skeleton
 
             progress(0.5, "lifting the sketch into the mesh")
-            return sketch_skeleton(mesh, image, view)
+            return sketch_skeleton(mesh, image, view, buffers=buffers)
         import torch
 
         model = self.skeleton_model
@@ -144,7 +145,7 @@ class Rigger:
                 max_joints=max_joints,
                 project=None if image is None else partial(view_positions, view),
                 prompt_image=pixels if model.config.sketch_read else None,
-                guide=None if image is None else self._guide(mesh, image, view, guidance),
+                guide=None if image is None else self._guide(mesh, image, view, guidance, buffers),
             )
 
     # ------------------------------------------------------------------ stage 2
@@ -171,14 +172,15 @@ class Rigger:
         _check_mesh(mesh)
         if not isinstance(skeleton, Skeleton):
             raise RigError(f"predict_skinning needs a viprig.Skeleton; got {type(skeleton).__name__}.")
-        image = None
+        image = buffers = None
         if prompt is not None:
             from .prompts.drawing import read_rigidity_drawing
-            from .render import render
+            from .render import render_buffers
 
             view = view if view is not None else self.select_view(mesh, skeleton)
             progress(0.1, "reading the rigidity painting")
-            image = read_rigidity_drawing(prompt, background=render(mesh, view), size=view.size)
+            buffers = render_buffers(mesh, view)  # the background to read paint off, and depth for the positions
+            image = read_rigidity_drawing(prompt, background=Image.fromarray(buffers.color), size=view.size)
         vertices = np.asarray(mesh.vertices, np.float32)
         if self.skinning_model is None:
             from .baselines import bone_heat_weights
@@ -192,7 +194,6 @@ class Rigger:
         from .models.skinning_predictor import SkinningPredictor, predict_weights
         from .prompts.drawing import lift_rigidity
         from .prompts.positions import prompt_positions, with_pixels
-        from .render import render_buffers
 
         model = self.skinning_model
         progress(0.3, "encoding the shape")
@@ -206,7 +207,6 @@ class Rigger:
             prompted = tokens is not None and isinstance(model, SkinningPredictor)
             spatial = prompted and model.config.spatial
             matched = prompted and model.config.level_match
-            buffers = render_buffers(mesh, view, color=False) if spatial or matched else None
             positions = prompt_positions(mesh, skeleton, view, buffers) if spatial else None  # each point's place
             if spatial and model.config.pixel_read:
                 positions = tuple(with_pixels(p, image) for p in positions)  # and the paint right there
@@ -228,7 +228,7 @@ class Rigger:
         weights = self.predict_skinning(mesh, skeleton, prompt=rigidity_prompt, view=view)
         return Rig(mesh=mesh, skeleton=skeleton, weights=weights)
 
-    def _guide(self, mesh: trimesh.Trimesh, image, view: View, on: bool | None):
+    def _guide(self, mesh: trimesh.Trimesh, image, view: View, on: bool | None, buffers=None):
         """The sketch guide of a drawn prompt when decoding is guided (``on``, or the weights' setting)."""
         c = self.skeleton_model.config
         if not (c.sketch_guidance if on is None else on):
@@ -236,7 +236,7 @@ class Rigger:
         from .sketch import sketch_guide
 
         opts = {"sigma_uv": c.guide_sigma_uv, "sigma_depth": c.guide_sigma_depth, "eps": c.guide_eps}
-        return sketch_guide(mesh, image, view, **opts)
+        return sketch_guide(mesh, image, view, buffers=buffers, **opts)
 
     def _prompt_tokens(self, pixels: torch.Tensor | None) -> torch.Tensor | None:
         """E_vis tokens of a prompt read by `_image_tensor` (None for no prompt)."""

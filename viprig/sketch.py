@@ -20,7 +20,7 @@ from .errors import RigError
 from .models.sketch_guidance import SketchGuide
 from .prompts.drawing import _as_array  # the drawing readers' validation: any image form, RigError otherwise
 from .prompts.skeletal import BONE_COLOR, JOINT_COLOR
-from .render import render_buffers
+from .render import RenderBuffers, render_buffers
 from .skeleton import MAX_JOINTS, Skeleton
 from .view import View
 
@@ -125,7 +125,13 @@ def _kmeans_along(x: np.ndarray, k: int, iters: int = 10) -> np.ndarray:
 
 
 def lift_sketch(
-    mesh: trimesh.Trimesh, view: View, uv: np.ndarray, edges: np.ndarray, *, root: int | None = None
+    mesh: trimesh.Trimesh,
+    view: View,
+    uv: np.ndarray,
+    edges: np.ndarray,
+    *,
+    root: int | None = None,
+    buffers: RenderBuffers | None = None,
 ) -> Skeleton:
     """Lift 2D joints into the mesh: each joint at the middle of the first solid interval under it.
 
@@ -138,11 +144,12 @@ def lift_sketch(
         uv: (N, 2) pixel coordinates at ``view.size``.
         edges: (N-1, 2) tree edges.
         root: optional root joint index.
+        buffers: the view's `render_buffers`, when the caller has them already.
 
     Returns:
         A `Skeleton` in the model frame.
     """
-    buffers = render_buffers(mesh, view, color=False)
+    buffers = buffers if buffers is not None else render_buffers(mesh, view, color=False)
     fg = np.isfinite(buffers.depth)
     if not fg.any():
         raise RigError("The mesh is not visible in this view; pick another view.")
@@ -179,21 +186,26 @@ def lift_sketch(
     return Skeleton(joints, parents)
 
 
-def sketch_skeleton(mesh: trimesh.Trimesh, prompt: Image.Image, view: View) -> Skeleton:
+def sketch_skeleton(
+    mesh: trimesh.Trimesh, prompt: Image.Image, view: View, *, buffers: RenderBuffers | None = None
+) -> Skeleton:
     """`parse_sketch` then `lift_sketch`: a skeleton that follows the drawing with no learned model."""
     if prompt.size != (view.size, view.size):
         prompt = prompt.resize((view.size, view.size), Image.NEAREST)
     uv, edges = parse_sketch(prompt)
-    return lift_sketch(mesh, view, uv, edges)
+    return lift_sketch(mesh, view, uv, edges, buffers=buffers)
 
 
-def sketch_guide(mesh: trimesh.Trimesh, prompt: Image.Image, view: View, **options) -> SketchGuide:
+def sketch_guide(
+    mesh: trimesh.Trimesh, prompt: Image.Image, view: View, *, buffers: RenderBuffers | None = None, **options
+) -> SketchGuide:
     """The drawn joints, lifted into the mesh, as a `SketchGuide` for sketch-guided decoding.
 
     Args:
         mesh: the mesh in the model frame.
         prompt: the skeleton prompt image at ``view.size``.
         view: the view it was drawn in.
+        buffers: the view's `render_buffers`, when the caller has them already.
         **options: `SketchGuide` keywords (``sigma_uv``, ``sigma_depth``, ``eps``, …).
 
     Returns:
@@ -202,7 +214,7 @@ def sketch_guide(mesh: trimesh.Trimesh, prompt: Image.Image, view: View, **optio
     if prompt.size != (view.size, view.size):
         prompt = prompt.resize((view.size, view.size), Image.NEAREST)
     uv, edges = parse_sketch(prompt)
-    joints = np.asarray(lift_sketch(mesh, view, uv, edges).joints, np.float64)  # in uv order
+    joints = np.asarray(lift_sketch(mesh, view, uv, edges, buffers=buffers).joints, np.float64)  # in uv order
     return SketchGuide(joints, edges, view_rays(view, joints), **options)
 
 
