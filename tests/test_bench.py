@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from viprig import RigError
 from viprig.bench import skeleton as bench_skeleton
@@ -50,3 +51,20 @@ def test_report_round_trip(tmp_path):
     md = (tmp_path / "RESULTS.md").read_text()
     assert "| x | 1.235 |" in md and "| y | — |" in md and "- a note" in md
     assert md == render_markdown(data)
+
+
+def test_record_rows_replaces_only_the_re_measured_rows(tmp_path):
+    from viprig.bench.report import record_rows
+
+    cols = ["method", "CD %"]
+    record("skeleton", {"t": {"columns": cols, "rows": [["a", 1.0], ["b", 2.0]]}}, notes=["first"], docs=tmp_path)
+    before = json.loads((tmp_path / "results.json").read_text())["skeleton"]
+    record_rows("skeleton", {"t": {"columns": cols, "rows": [["b", 3.0], ["c", 4.0]]}}, docs=tmp_path)
+    after = json.loads((tmp_path / "results.json").read_text())["skeleton"]
+    assert after["tables"]["t"]["rows"] == [["a", 1.0], ["b", 3.0], ["c", 4.0]]
+    assert {k: after[k] for k in ("command", "commit", "date")} == {k: before[k] for k in ("command", "commit", "date")}
+    assert after["notes"][0] == "first" and "'b', 'c' re-measured" in after["notes"][1]
+    with pytest.raises(SystemExit):
+        record_rows("skeleton", {"t": {"columns": ["method", "other"], "rows": [["a", 0.0]]}}, docs=tmp_path)
+    with pytest.raises(SystemExit):
+        record_rows("speed", {"t": {"columns": cols, "rows": []}}, docs=tmp_path)

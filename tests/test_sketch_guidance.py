@@ -156,3 +156,29 @@ def test_the_end_waits_for_every_drawn_joint():
             g.step(b)
     assert len(g.joints) == 4 and not g.claimed[1]
     assert g.log_potential()[EOS] == pytest.approx(np.log(1e-5))  # 2 × drawn reached: the decoder may stop
+
+
+def test_backbone_with_guidance_is_the_bare_backbone_under_the_guide():
+    """The bench's "nothing learned" row: with a prompt it decodes token for token as the backbone alone."""
+    from viprig.bench.skeleton import backbone_with_guidance
+    from viprig.sketch import sketch_guide
+    from viprig.view import View
+
+    mesh, sk = cross()
+    view = View.canonical("front")
+    gen = tiny_generator("full")
+    bare = backbone_with_guidance(gen)
+    lat = torch.randn(1, gen.config.backbone.shape.num_latents, gen.config.backbone.shape.dim)
+    z = torch.randn(1, 9, MEDIA_DIM)  # any prompt tokens: the fresh gates are shut
+
+    def guide():
+        from viprig.prompts import skeleton_prompt
+
+        return sketch_guide(mesh, skeleton_prompt(mesh, sk, view), view)
+
+    with torch.inference_mode():
+        assert bare.generate_tokens(lat, z, max_joints=12) == gen.generate_tokens(lat, None, max_joints=12)
+        assert bare.generate_tokens(lat, z, guide=guide()) == gen.generate_tokens(lat, None, guide=guide())
+    assert all(
+        torch.equal(a, b) for a, b in zip(bare.backbone.state_dict().values(), gen.backbone.state_dict().values())
+    )

@@ -22,7 +22,7 @@ from pathlib import Path
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-from .report import record  # noqa: E402
+from .report import record, record_rows  # noqa: E402
 
 FUSIONS = ("prefix", "ca4", "ca2", "full", "spatial", "coverage", "sketch_read")
 INJECTIONS = ("explicit", "no_point", "no_joint", "full", "pixel", "explicit_pixel", "local_gamma", "sharp_repaints",
@@ -103,8 +103,15 @@ def run_skeleton(args, splits) -> None:
         if base.skeleton_model.config.sketch_guidance:
             unguided = sk.with_guidance(base.skeleton_model, False)
             methods["ViP-Rig (shipped) without sketch guidance"] = prompted(unguided)
+    if args.only:
+        methods = {k: m for k, m in methods.items() if any(o in k for o in args.only)}
+        if not methods:
+            raise SystemExit(f"no skeleton row matches --only {args.only}")
     tables = {name: sk.table(sk.evaluate(methods, cases, name)) for name, cases in splits.items()}
-    record("skeleton", tables, notes=args.note)
+    if args.only:
+        record_rows("skeleton", tables)
+    else:
+        record("skeleton", tables, notes=args.note)
 
 
 def run_skinning(args, splits) -> None:
@@ -170,6 +177,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--n-edit", type=int, default=40)
     p.add_argument("--shipped", action="store_true", help="add a row for the shipped weights next to the ablations")
     p.add_argument("--note", action="append", default=[], help="a line to print under the section")
+    p.add_argument(
+        "--only", action="append", default=[],
+        help="skeleton: re-measure only the rows whose name contains this, keeping the section's other rows",
+    )  # fmt: skip
     args = p.parse_args(argv)
     import torch
 

@@ -91,6 +91,50 @@ def record(section: str, tables: dict, *, notes: list[str] | None = None, docs: 
     return entry
 
 
+def record_rows(section: str, tables: dict, *, docs: Path = DOCS) -> dict:
+    """Re-measure some rows of a stored section: replace (or add) those rows, keep the rest as they were.
+
+    The section keeps the command, commit and date of the run that measured its other rows; a note says
+    which rows came from this run, with its command, commit, date and machine.
+
+    Args:
+        section: an existing section, e.g. ``"skeleton"``.
+        tables: ``{table_title: {"columns": [...], "rows": [[...], ...]}}`` of the re-measured rows only.
+        docs: output folder.
+
+    Returns:
+        The stored entry.
+    """
+    path = docs / "results.json"
+    with open(docs / ".results.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        data = json.loads(path.read_text()) if path.exists() else {}
+        if section not in data:
+            raise SystemExit(f"no section {section!r} in {path} to re-measure rows of; run it whole first")
+        entry = data[section]
+        names = []
+        for title, t in _plain(tables).items():
+            old = entry["tables"].setdefault(title, {"columns": t["columns"], "rows": []})
+            if old["columns"] != t["columns"]:
+                raise SystemExit(f"table {title!r} has other columns than the stored one; run the section whole")
+            for row in t["rows"]:
+                at = [i for i, r in enumerate(old["rows"]) if r[0] == row[0]]
+                if at:
+                    old["rows"][at[0]] = row
+                else:
+                    old["rows"].append(row)
+                names.append(row[0])
+        when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        rows = ", ".join(f"'{n}'" for n in dict.fromkeys(names))
+        entry["notes"].append(
+            f"Rows {rows} re-measured by `python -m viprig.bench {' '.join(sys.argv[1:])}` — commit `{commit()}`,"
+            f" {when}, {machine()}."
+        )
+        path.write_text(json.dumps(data, indent=1) + "\n")
+        (docs / "RESULTS.md").write_text(render_markdown(data))
+    return entry
+
+
 def _cell(v) -> str:
     if v is None:
         return "—"

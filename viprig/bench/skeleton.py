@@ -62,10 +62,14 @@ def with_guidance(model, on: bool = True):
 
 
 def backbone_with_guidance(model):
-    """``model``'s frozen backbone decoded under sketch guidance, nothing learned (no adapters)."""
+    """``model``'s frozen backbone decoded under sketch guidance, nothing learned.
+
+    Fresh gated adapters (gates at zero) leave every logit exactly as the backbone's, whatever the prompt
+    tokens; a fresh ``prefix`` resampler would not, its random tokens enter the decoder's input.
+    """
     from ..models.skeleton_generator import SkeletonGenerator
 
     fields = {f.name: getattr(model.config, f.name) for f in dataclasses.fields(model.config)}
-    fields.update(fusion="prefix", spatial=False, coverage=False, sketch_read=False, sketch_guidance=True)
+    fields.update(fusion="ca4", spatial=False, coverage=False, sketch_read=False, sketch_guidance=True)
     del fields["backbone"]
     return SkeletonGenerator.from_backbone(model.backbone, **fields).eval()
