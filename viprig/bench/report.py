@@ -9,6 +9,7 @@ import fcntl
 import json
 import os
 import platform
+import shlex
 import subprocess
 import sys
 import time
@@ -74,7 +75,7 @@ def record(section: str, tables: dict, *, notes: list[str] | None = None, docs: 
     docs.mkdir(parents=True, exist_ok=True)
     path = docs / "results.json"
     entry = {
-        "command": "python -m viprig.bench " + " ".join(sys.argv[1:]),
+        "command": "python -m viprig.bench " + shlex.join(sys.argv[1:]),
         "commit": commit(),
         "machine": machine(),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
@@ -127,7 +128,7 @@ def record_rows(section: str, tables: dict, *, docs: Path = DOCS) -> dict:
         when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
         rows = ", ".join(f"'{n}'" for n in dict.fromkeys(names))
         entry["notes"].append(
-            f"Rows {rows} re-measured by `python -m viprig.bench {' '.join(sys.argv[1:])}` — commit `{commit()}`,"
+            f"Rows {rows} re-measured by `python -m viprig.bench {shlex.join(sys.argv[1:])}` — commit `{commit()}`,"
             f" {when}, {machine()}."
         )
         path.write_text(json.dumps(data, indent=1) + "\n")
