@@ -16,6 +16,7 @@ import time
 import numpy as np
 import torch
 
+from ..models.sketch_guidance import STOP_BLOCKED
 from ..tokenizer import EOS, VOCAB_SIZE
 from .report import record
 
@@ -50,7 +51,7 @@ class _NoEarlyEnd:
 
     def __init__(self) -> None:
         self._phi = np.zeros(VOCAB_SIZE, np.float32)
-        self._phi[EOS] = -1e4
+        self._phi[EOS] = STOP_BLOCKED
 
     def step(self, token: int) -> None:
         pass
