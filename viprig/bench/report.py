@@ -5,6 +5,7 @@ different times combine into one report.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -13,6 +14,7 @@ import shlex
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +75,6 @@ def record(section: str, tables: dict, *, notes: list[str] | None = None, docs: 
         The stored entry.
     """
     docs.mkdir(parents=True, exist_ok=True)
-    path = docs / "results.json"
     entry = {
         "command": "python -m viprig.bench " + shlex.join(sys.argv[1:]),
         "commit": commit(),
@@ -82,14 +83,24 @@ def record(section: str, tables: dict, *, notes: list[str] | None = None, docs: 
         "tables": _plain(tables),
         "notes": notes or [],
     }
-    # sections may be benchmarked by parallel processes: read-modify-write under an exclusive lock
+    with _stored(docs) as data:
+        data[section] = entry
+    return entry
+
+
+@contextlib.contextmanager
+def _stored(docs: Path) -> Iterator[dict]:
+    """The results store to change in place; written back, with RESULTS.md, when the block ends.
+
+    Sections may be benchmarked by parallel processes: the read-modify-write holds an exclusive lock.
+    """
+    path = docs / "results.json"
     with open(docs / ".results.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         data = json.loads(path.read_text()) if path.exists() else {}
-        data[section] = entry
+        yield data
         path.write_text(json.dumps(data, indent=1) + "\n")
         (docs / "RESULTS.md").write_text(render_markdown(data))
-    return entry
 
 
 def record_rows(section: str, tables: dict, *, docs: Path = DOCS) -> dict:
@@ -106,12 +117,9 @@ def record_rows(section: str, tables: dict, *, docs: Path = DOCS) -> dict:
     Returns:
         The stored entry.
     """
-    path = docs / "results.json"
-    with open(docs / ".results.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        data = json.loads(path.read_text()) if path.exists() else {}
+    with _stored(docs) as data:
         if section not in data:
-            raise SystemExit(f"no section {section!r} in {path} to re-measure rows of; run it whole first")
+            raise SystemExit(f"no section {section!r} in {docs / 'results.json'} to re-measure; run it whole first")
         entry = data[section]
         names = []
         for title, t in _plain(tables).items():
@@ -131,8 +139,6 @@ def record_rows(section: str, tables: dict, *, docs: Path = DOCS) -> dict:
             f"Rows {rows} re-measured by `python -m viprig.bench {shlex.join(sys.argv[1:])}` — commit `{commit()}`,"
             f" {when}, {machine()}."
         )
-        path.write_text(json.dumps(data, indent=1) + "\n")
-        (docs / "RESULTS.md").write_text(render_markdown(data))
     return entry
 
 
