@@ -20,6 +20,8 @@ from PIL import Image
 if TYPE_CHECKING:  # torch loads only when a model runs, so `import viprig` stays light
     import torch
 
+    from .render import RenderBuffers
+
 from .errors import RigError
 from .prompts.positions import view_positions
 from .rig import Rig, check_weights
@@ -228,7 +230,7 @@ class Rigger:
         weights = self.predict_skinning(mesh, skeleton, prompt=rigidity_prompt, view=view)
         return Rig(mesh=mesh, skeleton=skeleton, weights=weights)
 
-    def _guide(self, mesh: trimesh.Trimesh, image, view: View, on: bool | None, buffers=None):
+    def _guide(self, mesh: trimesh.Trimesh, image, view: View, on: bool | None, buffers: RenderBuffers | None = None):
         """The sketch guide of a drawn prompt when decoding is guided (``on``, or the weights' setting)."""
         c = self.skeleton_model.config
         if not (c.sketch_guidance if on is None else on):

@@ -377,9 +377,8 @@ class _AdapterHook:
 
     def at(self, pos: torch.Tensor | None, cover: torch.Tensor | None = None) -> None:
         """Set the rows' positions (B, N, 3) and coverage (B, N, K), and read the sketch around them."""
-        read = self.gen.image_read
         self.pos, self.cover = pos, cover
-        self.local = None if read is None or pos is None or self.image is None else read(self.image, pos, self.pyramid)
+        self.local = None if self.pyramid is None or pos is None else self.gen.image_read(self.image, pos, self.pyramid)
 
     def __call__(self, i: int, h: torch.Tensor) -> torch.Tensor:
         key = str(i)
