@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 
 from viprig.errors import RigError
 from viprig.rig import Rig
-from viprig.rig_io import control_joint_mask, load_rig, point_mesh_distance, save_rignet
+from viprig.rig_io import control_joint_mask, load_rig, point_mesh_distance
 from viprig.skeleton import Skeleton
 
 REAL_RIGS = Path(__file__).resolve().parents[2] / "shared" / "real-rigs"
@@ -144,7 +144,7 @@ def test_save_rignet_sanitizes_names(tmp_path: Path) -> None:
     skel = Skeleton(np.array([[0, 0, 0], [0, 0.4, 0]]), np.array([-1, 0]), ["left arm", "left arm"])
     w = np.zeros((len(mesh.vertices), 2), np.float32)
     w[:, 0] = 1
-    txt, _ = save_rignet(Rig(mesh, skel, w), tmp_path)
+    txt, _ = Rig(mesh, skel, w).save_rignet(tmp_path)
     back = load_rig(txt, normalize=False)
     assert back.skeleton.names == ["left_arm", "left_arm_1"]
 
@@ -207,7 +207,7 @@ def test_control_joint_mask_rules() -> None:
 
 
 def _exported_tube(tmp_path: Path) -> tuple[Rig, pygltflib.GLTF2]:
-    from test_export import bent_cylinder_rig
+    from _toy import bent_cylinder_rig
 
     rig = bent_cylinder_rig(3)
     return rig, pygltflib.GLTF2().load(rig.export_glb(tmp_path / "tube.glb"))

@@ -9,7 +9,8 @@ import trimesh
 from viprig.errors import RigError
 from viprig.prompts.gallery import biped, capsule_character, snake
 from viprig.render import render, render_buffers, render_many
-from viprig.view import View, select_view
+from viprig.view import View
+from viprig.view_select import select_view
 
 
 @pytest.fixture(scope="module")

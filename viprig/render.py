@@ -96,7 +96,7 @@ def render_buffers_many(mesh, views: Sequence[View], *, color: bool = True) -> l
     V, F = _arrays(mesh)
     out = []
     for view, col in zip(views, colors):
-        uv, z = view._project_raw(V)
+        uv, z = view.project_pixels(V)
         # One pass fills both buffers: camera-facing faces the front z-buffer, back faces the reversed one.
         (depth, fid), (back, _) = _rasterize(uv, z, F, view.size, (+1, -1), view.projection == "perspective")
         out.append(RenderBuffers(col, depth, fid, back))

@@ -67,6 +67,6 @@ class Rig:
 
     def save_rignet(self, directory: str | os.PathLike, *, name: str = "model") -> tuple[str, str]:
         """Write RigNet ``rig.txt`` + ``.obj`` into a directory. Returns the two paths."""
-        from .rig_io import save_rignet
+        from .rignet import write_rignet
 
-        return save_rignet(self, directory, name=name)
+        return write_rignet(self, directory, name=name)

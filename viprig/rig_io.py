@@ -24,6 +24,8 @@ from .mesh import prepare_mesh
 from .rig import Rig
 from .skeleton import MAX_JOINTS, Skeleton
 
+RIG_EXTENSIONS = (".glb", ".gltf")  # the formats that can carry a skin
+
 # A zero-weight leaf joint farther than this fraction of the bbox diagonal from the surface is a
 # control joint (IK or pole target) rather than part of the deforming skeleton.
 CONTROL_JOINT_DISTANCE = 0.015
@@ -69,20 +71,15 @@ def load_rig(
     raise RigError(f"Unsupported rig format '{ext}'. Use a skinned .glb/.gltf, or a RigNet rig.txt with its .obj.")
 
 
-def save_rignet(rig: Rig, directory: str | os.PathLike, *, name: str = "model") -> tuple[str, str]:
-    """Write a rig as RigNet ``{name}_rig.txt`` + ``{name}.obj`` in the user's original coordinates.
-
-    Args:
-        rig: the rig to write.
-        directory: output folder (created if needed).
-        name: file stem.
-
-    Returns:
-        ``(rig_txt_path, obj_path)``.
-    """
-    from .rignet import write_rignet
-
-    return write_rignet(rig, directory, name=name)
+def try_load_rig(path: str | os.PathLike) -> Rig | None:
+    """The rig stored in a glTF file, or None when the file has no skin (a plain mesh) or no rig can be read."""
+    path = Path(path)
+    if path.suffix.lower() not in RIG_EXTENSIONS:
+        return None
+    try:
+        return load_rig(path)
+    except RigError:
+        return None
 
 
 def _load_gltf_rig(path: Path, *, normalize: bool, drop_control_joints: bool) -> Rig:

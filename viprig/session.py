@@ -19,12 +19,9 @@ from PIL import Image
 from .errors import RigError
 from .mesh import MESH_EXTENSIONS, load_mesh
 from .rig import Rig
+from .rig_io import try_load_rig
 from .skeleton import Skeleton
-
-RIG_EXTENSIONS = (".glb", ".gltf")
-# People draw on a larger canvas than the models' prompts (224 px); the same camera at 512 px keeps
-# strokes precise and the rendering sharp in the browser, and the drawing readers scale back down.
-CANVAS_SIZE = 512
+from .view_select import CANVAS_SIZE, choose_view
 
 
 @dataclass
@@ -239,54 +236,6 @@ class Session:
         glb = rig.export_glb(out / f"{stem}_rigged.glb")
         txt, _obj = rig.save_rignet(out, name=stem)
         return str(glb), str(txt)
-
-
-def choose_view(
-    mesh: trimesh.Trimesh,
-    name: str | None = None,
-    *,
-    rigger=None,
-    skeleton: Skeleton | None = None,
-    size: int | None = None,
-):
-    """The drawing view: a canonical one by name, or the automatic choice, framed on the mesh.
-
-    The app and the command line both call this, so a view name alone reproduces the canvas a
-    drawing was made on.
-
-    Args:
-        mesh: the normalized mesh.
-        name: one of ``View.CANONICAL``, or None / "auto" for the automatic view.
-        rigger: a `viprig.Rigger` whose ``select_view`` makes the automatic choice (else the heuristic).
-        skeleton: a skeleton the automatic choice scores views by (and keeps in frame).
-        size: image size in pixels; default: the models' prompt size (what `View` and the rigger give).
-
-    Returns:
-        A `viprig.View`.
-    """
-    from .view import View, select_view
-
-    if name and name != "auto":
-        # Framed on the mesh alone, so the name reproduces the canvas whatever the skeleton (CLI prompts).
-        view = View.canonical(name).fitted(np.asarray(mesh.vertices))
-    elif rigger is not None:
-        view = rigger.select_view(mesh, skeleton)
-    else:
-        view = select_view(mesh, skeleton)[0]
-    return view if size is None else replace(view, size=size)
-
-
-def try_load_rig(path: str | os.PathLike) -> Rig | None:
-    """The rig stored in a glTF file, or None when the file has no skin (a plain mesh) or no rig can be read."""
-    path = Path(path)
-    if path.suffix.lower() not in RIG_EXTENSIONS:
-        return None
-    from .rig_io import load_rig
-
-    try:
-        return load_rig(path)
-    except RigError:
-        return None
 
 
 def _has_strokes(pad: dict | None) -> bool:

@@ -19,6 +19,7 @@ from scipy.sparse.csgraph import minimum_spanning_tree
 from .errors import RigError
 from .models.sketch_guidance import SketchGuide
 from .prompts.drawing import _as_array  # the drawing readers' validation: any image form, RigError otherwise
+from .prompts.parsed import SkeletonSketch
 from .prompts.skeletal import BONE_COLOR, JOINT_COLOR
 from .render import RenderBuffers, render_buffers
 from .skeleton import MAX_JOINTS, Skeleton
@@ -187,35 +188,54 @@ def lift_sketch(
 
 
 def sketch_skeleton(
-    mesh: trimesh.Trimesh, prompt: Image.Image, view: View, *, buffers: RenderBuffers | None = None
+    mesh: trimesh.Trimesh, sketch, view: View | None = None, *, buffers: RenderBuffers | None = None
 ) -> Skeleton:
-    """`parse_sketch` then `lift_sketch`: a skeleton that follows the drawing with no learned model."""
-    if prompt.size != (view.size, view.size):
-        prompt = prompt.resize((view.size, view.size), Image.NEAREST)
-    uv, edges = parse_sketch(prompt)
-    return lift_sketch(mesh, view, uv, edges, buffers=buffers)
+    """Lift a drawn skeleton into the mesh: a skeleton that follows the drawing with no learned model.
+
+    Args:
+        mesh: the mesh in the model frame.
+        sketch: a `viprig.prompts.SkeletonSketch`, or a skeleton prompt image (read here, in ``view``).
+        view: the view a prompt image was drawn in (a `SkeletonSketch` carries its own).
+        buffers: the view's `render_buffers`, when the caller has them already.
+
+    Returns:
+        A `Skeleton` in the model frame, joints in the drawing's order.
+    """
+    sketch = _as_sketch(sketch, view)
+    return lift_sketch(mesh, sketch.view, sketch.joints, sketch.bones, buffers=buffers)
 
 
 def sketch_guide(
-    mesh: trimesh.Trimesh, prompt: Image.Image, view: View, *, buffers: RenderBuffers | None = None, **options
+    mesh: trimesh.Trimesh, sketch, view: View | None = None, *, buffers: RenderBuffers | None = None, **options
 ) -> SketchGuide:
     """The drawn joints, lifted into the mesh, as a `SketchGuide` for sketch-guided decoding.
 
     Args:
         mesh: the mesh in the model frame.
-        prompt: the skeleton prompt image at ``view.size``.
-        view: the view it was drawn in.
+        sketch: a `viprig.prompts.SkeletonSketch`, or a skeleton prompt image (read here, in ``view``).
+        view: the view a prompt image was drawn in (a `SkeletonSketch` carries its own).
         buffers: the view's `render_buffers`, when the caller has them already.
         **options: `SketchGuide` keywords (``sigma_uv``, ``sigma_depth``, ``eps``, …).
 
     Returns:
         A fresh guide for one decoding run.
     """
-    if prompt.size != (view.size, view.size):
-        prompt = prompt.resize((view.size, view.size), Image.NEAREST)
-    uv, edges = parse_sketch(prompt)
-    joints = np.asarray(lift_sketch(mesh, view, uv, edges, buffers=buffers).joints, np.float64)  # in uv order
-    return SketchGuide(joints, edges, view_rays(view, joints), **options)
+    sketch = _as_sketch(sketch, view)
+    joints = np.asarray(sketch_skeleton(mesh, sketch, buffers=buffers).joints, np.float64)  # in drawing order
+    return SketchGuide(joints, sketch.bones, view_rays(sketch.view, joints), **options)
+
+
+def _as_sketch(sketch, view: View | None) -> SkeletonSketch:
+    if isinstance(sketch, SkeletonSketch):
+        return sketch
+    if view is None:
+        raise RigError("A skeleton prompt image needs the view it was drawn in (view=...).")
+    # A prompt image (`viprig.skeleton_prompt`, or one a reader made): parsed as it is, in its exact colours.
+    image = sketch if isinstance(sketch, Image.Image) else Image.fromarray(_as_array(sketch, "skeleton sketch"))
+    if image.size != (view.size, view.size):
+        image = image.resize((view.size, view.size), Image.NEAREST)
+    joints, bones = parse_sketch(image)
+    return SkeletonSketch(image=image.convert("RGB"), joints=joints, bones=bones, view=view)
 
 
 def view_rays(view: View, points: np.ndarray) -> np.ndarray:

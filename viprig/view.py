@@ -1,4 +1,4 @@
-"""Cameras for prompts: `View` (orthographic or perspective look-at), projection with visibility, `select_view`.
+"""Cameras for prompts: `View` (orthographic or perspective look-at) and projection with visibility.
 
 Coordinate conventions (shared by rendering, prompts and drawing readers):
 
@@ -33,18 +33,6 @@ _CANONICAL: dict[str, tuple[tuple[float, float, float], tuple[float, float, floa
     "back_left": ((-_S, 0.0, -_S), (0.0, 1.0, 0.0)),
     "back_right": ((_S, 0.0, -_S), (0.0, 1.0, 0.0)),
     "top": ((0.0, 1.0, 0.0), (0.0, 0.0, -1.0)),
-}
-# Small tie-breaking preference of `select_view` for the views a person expects (front first).
-VIEW_PRIOR: dict[str, float] = {
-    "front": 0.05,
-    "front_left": 0.04,
-    "front_right": 0.04,
-    "left": 0.03,
-    "right": 0.03,
-    "back": 0.01,
-    "back_left": 0.01,
-    "back_right": 0.01,
-    "top": 0.0,
 }
 ORTHO_DISTANCE = 5.0  # camera distance for orthographic views: outside the [-1, 1] cube from any target inside it
 ZNEAR, ZFAR = 0.05, 20.0
@@ -132,7 +120,7 @@ class View:
                 mid = (lo + hi) / 2
                 half = float((hi - lo).max()) / 2
             else:
-                uv, _ = view._project_raw(p)
+                uv, _ = view.project_pixels(p)
                 ndc = uv / view.size * 2 - 1
                 lo, hi = ndc.min(0), ndc.max(0)
                 mid = (lo + hi) / 2 * view.extent * np.array([1.0, -1.0])
@@ -171,7 +159,8 @@ class View:
         T[:3, 3] = self.eye
         return T
 
-    def _project_raw(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def project_pixels(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel coordinates ``uv`` (N, 2) and view depths (N,) of mesh-frame points (N, 3), no visibility test."""
         c = (np.asarray(points, np.float64).reshape(-1, 3) - self.eye) @ self.rotation.T
         depth = -c[:, 2]
         if self.projection == "orthographic":
@@ -208,7 +197,7 @@ class View:
         Returns:
             ``uv`` (N, 2) float pixel coordinates, ``depth`` (N,), ``visible`` (N,) bool.
         """
-        uv, depth = self._project_raw(points)
+        uv, depth = self.project_pixels(points)
         S = self.size
         visible = (depth > ZNEAR) & (uv >= 0).all(1) & (uv < S).all(1) & np.isfinite(uv).all(1)
         if depth_map is not None and hasattr(depth_map, "back_depth"):  # RenderBuffers
@@ -230,89 +219,3 @@ class View:
             # An open sheet has no back face behind it; an inside view can put a back face first: use the larger.
             limit = np.where(np.isfinite(f), np.fmax(b, f), np.inf)
         return uv, depth, visible & (depth <= limit + tol)
-
-
-def select_view(
-    mesh, skeleton=None, *, size: int = 224, score_size: int = 128, fit: bool = True
-) -> tuple[View, dict[str, dict[str, float]]]:
-    """Pick the canonical view that shows the rig most clearly (the paper uses a VLM; this is a heuristic).
-
-    Every candidate is scored on an unfitted view (fixed extent, so spreads compare in mesh units)::
-
-        score = 1.0 * visible + 1.0 * spread + 0.5 * separation + 0.5 * (1 - occlusion) + prior
-
-    - ``visible``: fraction of joints visible by the interior depth rule of `View.project`.
-    - ``spread``: ``sqrt(l1 * l2)`` of the 2-D covariance of the projected joints (of the silhouette's pixels
-      when there is no skeleton), divided by the largest over candidates (so 1 for the widest view).
-    - ``separation``: fraction of joints whose nearest other projected joint is at least 3 % of the image
-      away (bones that collapse onto each other, like both arms in a side view, score low).
-    - ``occlusion``: fraction of the camera-facing surface hidden by other parts: ``1 - silhouette pixels /
-      projected pixel area of all camera-facing faces`` (0 for a convex shape; deterministic, no sampling).
-    - ``prior``: `VIEW_PRIOR`, a small tie-break towards front, 3/4 and side views.
-
-    Without a skeleton the joint terms are left out.
-
-    Args:
-        mesh: a trimesh in the model frame.
-        skeleton: optional `viprig.Skeleton`.
-        size: image size of the returned view.
-        score_size: resolution of the depth buffers used for scoring.
-        fit: zoom the returned view onto the mesh (and joints).
-
-    Returns:
-        The best `View` and ``{name: {term: value, ..., "score": total}}`` for every candidate.
-    """
-    from .render import render_buffers  # local import: render imports this module
-
-    V, F = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces)
-    joints = None if skeleton is None else np.asarray(skeleton.joints, np.float64)
-    raw: dict[str, dict[str, float]] = {}
-    spreads: dict[str, float] = {}
-    for name in View.CANONICAL:
-        view = View.canonical(name, size=score_size)
-        buf = render_buffers(mesh, view, color=False)
-        tri = view._project_raw(V)[0][F]
-        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-        area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # < 0 for camera-facing faces (image v points down)
-        facing_px = float(-area[area < 0].sum() / 2)
-        occl = float(np.clip(1.0 - buf.mask.sum() / max(facing_px, 1e-9), 0.0, 1.0))
-        terms = {"occlusion": occl}
-        if joints is not None:
-            uv, _, vis_j = view.project(joints, buf)
-            terms["visible"] = float(vis_j.mean())
-            terms["separation"] = _separation(uv, 0.03 * score_size)
-            spreads[name] = _spread(uv)
-        else:
-            rows, cols = np.nonzero(buf.mask)  # the silhouette: deterministic, and in comparable pixel units
-            spreads[name] = _spread(np.stack([cols, rows], 1).astype(np.float64))
-        raw[name] = terms
-    top = max(max(spreads.values()), 1e-12)
-    for name, terms in raw.items():
-        terms["spread"] = spreads[name] / top
-        s = terms["spread"] + 0.5 * (1 - terms["occlusion"]) + VIEW_PRIOR[name]
-        if joints is not None:
-            s += terms["visible"] + 0.5 * terms["separation"]
-        terms["score"] = float(s)
-    best = max(raw, key=lambda n: raw[n]["score"])
-    view = View.canonical(best, size=size)
-    if fit:
-        keep = np.asarray(mesh.vertices) if joints is None else np.concatenate([mesh.vertices, joints])
-        view = view.fitted(keep)
-    return view, raw
-
-
-def _spread(uv: np.ndarray) -> float:
-    """Geometric mean of the principal variances of 2-D points (an area-like size, 0 for < 3 points)."""
-    if len(uv) < 3:
-        return 0.0
-    ev = np.linalg.eigvalsh(np.cov(uv.T))
-    return float(np.sqrt(max(ev[0], 0.0) * max(ev[1], 0.0)))
-
-
-def _separation(uv: np.ndarray, min_px: float) -> float:
-    """Fraction of points whose nearest other point is at least ``min_px`` away."""
-    if len(uv) < 2:
-        return 1.0
-    d = np.linalg.norm(uv[:, None] - uv[None], axis=-1)
-    np.fill_diagonal(d, np.inf)
-    return float((d.min(1) >= min_px).mean())

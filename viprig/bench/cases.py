@@ -35,7 +35,7 @@ class Case:
 
     def prepare(self) -> Case:
         from ..prompts import rigidity_prompt, skeleton_prompt
-        from ..view import select_view
+        from ..view_select import select_view
 
         self.view, _ = select_view(self.mesh, self.skeleton)
         self._skeleton_prompt = skeleton_prompt(self.mesh, self.skeleton, self.view)

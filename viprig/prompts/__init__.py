@@ -1,6 +1,7 @@
 """Visual prompts: skeletal sketches and rigidity maps, made from rigs and read from drawings (DESIGN §4)."""
 
 from .drawing import lift_rigidity, read_rigidity_drawing, read_skeleton_drawing, rigidity_strokes
+from .parsed import RigidityPaint, SkeletonSketch
 from .rigidity import (
     DEFAULT_THRESHOLDS,
     RIGIDITY_COLORS,
@@ -20,7 +21,9 @@ __all__ = [
     "RIGIDITY_NAMES",
     "SKELETON_PALETTE",
     "Perturbation",
+    "RigidityPaint",
     "RigidityPerturbation",
+    "SkeletonSketch",
     "lift_rigidity",
     "read_rigidity_drawing",
     "read_skeleton_drawing",

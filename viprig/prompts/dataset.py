@@ -18,7 +18,8 @@ import numpy as np
 from PIL import Image
 
 from ..render import render_buffers
-from ..view import View, select_view
+from ..view import View
+from ..view_select import select_view
 from .rigidity import RigidityPerturbation, rigidity_prompt
 from .skeletal import Perturbation, skeleton_prompt
 

@@ -71,24 +71,30 @@ def read_rigidity_drawing(drawing, background=None, size: int = 224) -> Image.Im
     return Image.fromarray(paint_levels(bg, levels))
 
 
-def lift_rigidity(image_or_drawing, mesh, view: View, background=None, *, buffers=None) -> np.ndarray:
-    """Rigidity levels per mesh vertex from a rigidity prompt or drawing in ``view``.
+def lift_rigidity(paint, mesh, view: View | None = None, background=None, *, buffers=None) -> np.ndarray:
+    """Rigidity levels per mesh vertex from a rigidity painting.
 
     Each painted pixel votes for the nearest projected vertex of its visible face (weight 1) and, weakly
     (0.01), for all three vertices of that face, so vertices smaller than a pixel still get the majority of
     their faces' pixels. Vertices with no painted visible pixel get -1.
 
     Args:
-        image_or_drawing: a rigidity prompt image (RGB, shaded paint) or any drawing form.
+        paint: a `viprig.prompts.RigidityPaint`, or any drawing form (read here, in ``view``).
         mesh: the trimesh.
-        view: the view it was drawn in.
-        background: as in `read_rigidity_drawing`.
+        view: the view it was painted in (a `RigidityPaint` carries its own).
+        background: as in `read_rigidity_drawing` (drawings only).
         buffers: `render_buffers(mesh, view)` if the caller has them (only face ids are read).
 
     Returns:
         (V,) int8 levels in {-1 unseen, 0 rigid, 1 transitional, 2 flexible}.
     """
-    pix, _ = _read_rigidity_levels(image_or_drawing, background, view.size, allow_empty=True)
+    from .parsed import RigidityPaint  # parsed builds on this module
+
+    if not isinstance(paint, RigidityPaint):
+        if view is None:
+            raise RigError("lift_rigidity needs the view a drawing was painted in (view=...).")
+        paint = RigidityPaint.read(paint, view, background, allow_empty=True)
+    view, pix = paint.view, paint.levels
     buf = buffers if buffers is not None else render_buffers(mesh, view, color=False)
     rows, cols = np.nonzero((buf.face_id >= 0) & (pix >= 0))
     V = len(mesh.vertices)

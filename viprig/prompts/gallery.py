@@ -134,7 +134,7 @@ def weight_image(mesh, weights, view, joint: int | None = None) -> Image.Image:
 
 def make_gallery(out: str | os.PathLike) -> list[Path]:
     """Write the gallery PNGs (one strip per character) and return their paths."""
-    from ..view import select_view
+    from ..view_select import select_view
     from .drawing import lift_rigidity, read_skeleton_drawing, strokes_from_skeleton
     from .rigidity import rigidity_prompt
     from .skeletal import skeleton_prompt

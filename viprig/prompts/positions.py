@@ -29,7 +29,7 @@ def prompt_positions(mesh, skeleton, view, buffers=None) -> tuple[np.ndarray, np
     if buffers is None:
         buffers = render_buffers(mesh, view, color=False)
     verts = np.asarray(mesh.vertices, np.float64)
-    uv, _ = view._project_raw(verts)
+    uv, _ = view.project_pixels(verts)
     seen = buffers.visible_vertices(mesh.faces, len(verts))
     vpos = _rows(uv, seen, view.size)
     if skeleton is None:

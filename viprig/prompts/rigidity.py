@@ -149,7 +149,7 @@ def pixel_levels_from_vertices(levels: np.ndarray, mesh, view: View, buffers: Re
 def nearest_vertex(rows: np.ndarray, cols: np.ndarray, fid: np.ndarray, mesh, view: View) -> np.ndarray:
     """Index of the projected vertex of each pixel's face closest to the pixel centre."""
     faces = np.asarray(mesh.faces)[fid[rows, cols]]  # (P, 3)
-    uv, _ = view._project_raw(np.asarray(mesh.vertices))
+    uv, _ = view.project_pixels(np.asarray(mesh.vertices))
     centre = np.stack([cols + 0.5, rows + 0.5], axis=1)
     d = ((uv[faces] - centre[:, None]) ** 2).sum(-1)
     return faces[np.arange(len(faces)), d.argmin(1)]
