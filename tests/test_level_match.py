@@ -87,10 +87,10 @@ def test_hidden_points_take_the_nearest_visible_level_and_unpainted_stays_unpain
 
 def _tube_case(weights: str):
     import trimesh
-    from test_baselines import tube
+    from _toy import tube
 
     from viprig.prompts import rigidity_prompt
-    from viprig.view import select_view
+    from viprig.view_select import select_view
 
     V, F = tube(n_rings=16, n_sides=10, radius=0.15)
     mesh = trimesh.Trimesh(V, F, process=False)
@@ -107,10 +107,10 @@ def _tube_case(weights: str):
 @pytest.mark.parametrize("painted", ["rigid", "flexible"])
 def test_rigger_gives_what_was_painted(painted):
     """A level-matching predictor returns rigid weights where rigid was painted and blended where flexible was."""
-    from test_models_skinning import VIS_DIM, tiny_config
+    from _tiny_models import VIS_DIM, tiny_config
 
     from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
-    from viprig.pipeline import Rigger
+    from viprig.pipeline import PipelineConfig, Rigger
     from viprig.prompts import rigidity_levels
 
     mesh, sk, view, prompt = _tube_case(painted)
@@ -119,44 +119,41 @@ def test_rigger_gives_what_was_painted(painted):
     got = {}
     for match in (False, True):
         torch.manual_seed(0)
-        cfg = tiny_config("explicit", level_match=match)
+        cfg = tiny_config("explicit")
         cfg.backbone.shape.num_points = 64
         m = SkinningPredictor(cfg).eval()
         # the opposite of what is painted: even blends for rigid paint, one-hot rows (pruned to one joint) for flexible
         m.backbone.logit_scale.data.fill_(0.3 if painted == "rigid" else 1e3)
-        w = Rigger(skinning_model=m, visual_encoder=vis).predict_skinning(mesh, sk, prompt, view)
+        rigger = Rigger(skinning_model=m, visual_encoder=vis, config=PipelineConfig(level_match=match))
+        w = rigger.predict_skinning(mesh, sk, prompt, view)
         np.testing.assert_allclose(w.sum(1), 1, atol=1e-5)
         got[match] = np.mean(rigidity_levels(w) == want)
     assert got[True] >= 0.95 and got[False] < 0.05  # the hidden side follows the painted one through spread_levels
 
 
-def test_level_match_config_round_trip(tmp_path):
-    from test_models_skinning import tiny_config
+def test_level_bands_travel_in_the_pipeline_config(tmp_path):
+    """The level bands are an inference option: saved in pipeline.json beside the weights, read back by load."""
+    from viprig.hub import save_config_file
+    from viprig.pipeline import PIPELINE_CONFIG, PipelineConfig, load
 
     bands = ((0.0, 0.01), (0.05, 0.2), (0.25, 1.0))
-    m = SkinningPredictor(tiny_config("explicit", level_match=True, level_bands=bands))
-    save_pretrained(m, m.config, tmp_path / "m")
-    back = load_pretrained(SkinningPredictor, tmp_path / "m")
-    assert back.config.level_match and back.config.level_bands == bands
+    save_config_file(PipelineConfig(level_bands=bands, level_match=False), tmp_path / PIPELINE_CONFIG)
+    back = load(tmp_path).config
+    assert back.level_bands == bands and not back.level_match and back.sketch_guidance
 
 
-def test_bench_rows_for_level_matching_are_the_same_net_without_it_and_the_backbone_with_it():
-    from test_models_skinning import batch, tiny_config
+@pytest.mark.exact
+def test_bench_row_for_the_backbone_with_level_matching_is_the_backbone():
+    from _tiny_models import batch, tiny_config
 
-    from viprig.bench.skinning import backbone_with_level_match, with_level_match
+    from viprig.bench.skinning import fresh_adapters
 
     torch.manual_seed(0)
-    m = SkinningPredictor(tiny_config("explicit", level_match=True)).eval()
+    m = SkinningPredictor(tiny_config("explicit")).eval()
     torch.nn.init.normal_(m.gamma_head.mlp[-1].weight)  # a trained head: not the identity
-    without, alone = with_level_match(m, on=False), backbone_with_level_match(m)
-    assert not without.config.level_match and alone.config.level_match and m.config.level_match
-    sd = m.state_dict()
-    assert all(torch.equal(v, sd[k]) for k, v in without.state_dict().items())
+    alone = fresh_adapters(m)
     pts, joints, hops, mask, lat, tokens = batch()
     with torch.no_grad():
         base = m.backbone(pts, joints, hops, mask, lat)
         assert torch.equal(alone(pts, joints, hops, mask, lat, tokens), base)  # nothing learned: the backbone
-        assert not torch.equal(without(pts, joints, hops, mask, lat, tokens), base)
-        assert torch.equal(
-            with_level_match(without)(pts, joints, hops, mask, lat, tokens), m(pts, joints, hops, mask, lat, tokens)
-        )
+        assert not torch.equal(m(pts, joints, hops, mask, lat, tokens), base)

@@ -7,32 +7,19 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from _tiny_models import MEDIA_DIM, tiny_backbone_config, tiny_generator
 
 from viprig.errors import RigError
 from viprig.hub import config_from_dict, config_to_dict, load_pretrained, read_config, save_pretrained
 from viprig.models.sampling import sample_surface
 from viprig.models.shape_encoder import ShapeEncoder, ShapeEncoderConfig, farthest_point_sample
-from viprig.models.skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig
+from viprig.models.skeleton_backbone import SkeletonBackbone
 from viprig.models.skeleton_generator import FUSIONS, SkeletonGenerator, SkeletonGeneratorConfig, adapter_layers
 from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig, patchify
 from viprig.skeleton import Skeleton
 from viprig.tokenizer import BOS, EOS, SkeletonTokenizer, anchor_points
 
 torch.set_num_threads(1)
-MEDIA_DIM = 24
-
-
-def tiny_backbone_config(**kw) -> SkeletonBackboneConfig:
-    shape = ShapeEncoderConfig(num_points=128, num_latents=16, dim=32, depth=1, heads=2, num_freqs=4)
-    return SkeletonBackboneConfig(**{"shape": shape, "dim": 32, "depth": 4, "heads": 2, "max_tokens": 160, **kw})
-
-
-def tiny_generator(fusion: str = "full", seed: int = 0, **kw) -> SkeletonGenerator:
-    torch.manual_seed(seed)
-    cfg = SkeletonGeneratorConfig(
-        backbone=tiny_backbone_config(), fusion=fusion, media_dim=MEDIA_DIM, num_queries=4, resampler_depth=1, **kw
-    )
-    return SkeletonGenerator(cfg).eval()
 
 
 def inputs(seed: int = 0, B: int = 2, T: int = 12):
@@ -44,6 +31,7 @@ def inputs(seed: int = 0, B: int = 2, T: int = 12):
     return points, tokens, prompt
 
 
+@pytest.mark.exact
 @pytest.mark.parametrize("fusion", ["full", "ca2", "ca4"])
 def test_fresh_adapters_are_exactly_the_backbone(fusion):
     gen = tiny_generator(fusion)
@@ -63,6 +51,7 @@ def test_adapter_placement():
         adapter_layers("bogus", 8)
 
 
+@pytest.mark.exact
 def test_prefix_variant_trains_only_the_resampler():
     # Prefix changes the sequence the frozen backbone sees, so no identity at init; what must hold is that
     # no prompt means exactly the backbone, and that the resampler is the only trainable part.
@@ -77,13 +66,10 @@ def test_prefix_variant_trains_only_the_resampler():
 
 
 @pytest.mark.parametrize("fusion", FUSIONS)
-@pytest.mark.parametrize("resample_shape", [False, True])
-def test_trainable_parameters_and_gradients(fusion, resample_shape):
-    gen = tiny_generator(fusion, resample_shape=resample_shape).freeze_backbone().train()
+def test_trainable_parameters_and_gradients(fusion):
+    gen = tiny_generator(fusion).freeze_backbone().train()
     trainable = {id(p) for p in gen.trainable_parameters()}
     expect = {id(p) for m in (gen.resampler, gen.adapters) for p in m.parameters()}
-    if resample_shape:
-        expect |= {id(p) for p in gen.shape_to_media.parameters()}
     assert trainable == expect
     assert trainable == {id(p) for p in gen.parameters() if p.requires_grad}
     for adapter in gen.adapters.values():  # open the gates so every adapter weight is on the gradient path
@@ -153,6 +139,7 @@ def test_kv_cache_matches_recompute(fusion):
         assert a == b
 
 
+@pytest.mark.exact
 def test_same_seed_same_skeleton():
     gen = tiny_generator()
     points, _, prompt = inputs(B=1)
@@ -174,6 +161,7 @@ def test_generate_rejects_bad_arguments():
         gen.generate(lat[:1], greedy=False, temperature=0.0)
 
 
+@pytest.mark.exact
 @pytest.mark.parametrize("cls", ["generator", "backbone", "visual"])
 def test_save_load_gives_identical_output(tmp_path, cls):
     points, tokens, prompt = inputs()
@@ -214,6 +202,7 @@ def test_config_roundtrip_keeps_types():
         config_from_dict(VisualEncoderConfig, {"no_such_field": 1})
 
 
+@pytest.mark.exact
 def test_shape_encoder_is_deterministic_and_permutation_invariant():
     torch.manual_seed(0)
     enc = ShapeEncoder(ShapeEncoderConfig(num_latents=16, dim=32, depth=1, heads=2)).eval()
@@ -302,6 +291,7 @@ def test_decoding_hook_equals_adapter_forward():
     assert gen._hook(None, cached=True) is None
 
 
+@pytest.mark.exact
 def test_from_backbone_copies_weights():
     torch.manual_seed(1)
     bb = SkeletonBackbone(tiny_backbone_config()).eval()
@@ -330,18 +320,12 @@ def _anchors(tokens: torch.Tensor) -> torch.Tensor:
     return torch.stack(rows).to(tokens.device)  # (B, T, 3)
 
 
-def spatial_generator(
-    seed: int = 0, open_gates: bool = False, coverage: bool = False, sketch_read: bool = False
-) -> SkeletonGenerator:
-    gen = tiny_generator("full", seed=seed, spatial=True, coverage=coverage, sketch_read=sketch_read, read_size=3)
+def spatial_generator(seed: int = 0, open_gates: bool = False, sketch_read: bool = False) -> SkeletonGenerator:
+    gen = tiny_generator("full", seed=seed, spatial=True, sketch_read=sketch_read, read_size=3)
     if open_gates:
-        g = torch.Generator().manual_seed(seed)
         for a in gen.adapters.values():
             a.alpha.data.fill_(0.6)
             a.beta.data.fill_(-0.5)
-            if coverage:
-                a.cover_logit.data = torch.randn(a.cover_logit.shape, generator=g)
-                a.cover_value.data = torch.randn(a.cover_value.shape, generator=g)
     return gen
 
 
@@ -349,9 +333,10 @@ def sketch_images(B: int = 2, seed: int = 5) -> torch.Tensor:
     return torch.rand(B, 3, 32, 32, generator=torch.Generator().manual_seed(seed))
 
 
-MODES = [{}, {"coverage": True}, {"sketch_read": True}]
+MODES = [{}, {"sketch_read": True}]
 
 
+@pytest.mark.exact
 @pytest.mark.parametrize("mode", MODES)
 def test_fresh_spatial_adapters_are_exactly_the_backbone(mode):
     gen = spatial_generator(**mode)
@@ -363,7 +348,6 @@ def test_fresh_spatial_adapters_are_exactly_the_backbone(mode):
 
 @pytest.mark.parametrize("mode", MODES)
 def test_spatial_trainable_parameters_all_get_gradients(mode):
-    coverage = mode.get("coverage", False)
     gen = spatial_generator(open_gates=True, **mode).freeze_backbone().train()
     points, tokens, prompt = inputs()
     tokens[:, -3:] = EOS
@@ -379,7 +363,6 @@ def test_spatial_trainable_parameters_all_get_gradients(mode):
         else:
             assert p.grad is None, name
     assert any("log_tau" in n for n, _ in gen.named_parameters())
-    assert coverage == any("cover" in n for n, _ in gen.named_parameters())
     assert mode.get("sketch_read", False) == any("image_read" in n for n, _ in gen.named_parameters())
 
 
@@ -416,21 +399,6 @@ def test_spatial_decoding_sees_the_anchors_teacher_forcing_trains_on(monkeypatch
             forced = gen(lat, t[:, :-1], prompt.double(), _anchors(t)[:, :-1].double(), img)[0]  # (T-1, V)
         assert len(seen) == len(toks) - 1
         assert torch.allclose(torch.stack(seen), forced.float(), atol=1e-5)
-
-
-def test_coverage_is_the_running_max_over_visible_anchors():
-    gen = spatial_generator(coverage=True)
-    zp = gen.resampler.token_positions().detach()
-    pos = torch.tensor([[[0, 0, 0.0], [*zp[0].tolist(), 1.0], [*zp[3].tolist(), 0.0], [*zp[2].tolist(), 1.0]]])
-    cover, state = gen._coverage(pos)
-    assert cover.shape == (1, 4, 4) and torch.equal(state, cover[:, -1])
-    assert (cover[0, 0] == 0).all()  # hidden anchors cover nothing
-    assert cover[0, 1, 0] == 1 and cover[0, 2, 3] < 1  # the hidden anchor at token 3 adds nothing
-    assert (cover[0, 1:].diff(dim=0) >= 0).all() and cover[0, 3, 2] == 1  # it only grows
-    step, _ = gen._coverage(pos[:, 3:], cover[:, 2])  # decoding: one row at a time from the state
-    assert torch.equal(step[0, 0], cover[0, 3])
-    with pytest.raises(RigError, match="spatial"):
-        tiny_generator("full", coverage=True)
 
 
 def test_image_read_samples_the_pixels_around_each_position():
@@ -470,7 +438,7 @@ def test_pipeline_gives_a_sketch_reading_generator_the_prompt_image(monkeypatch)
     from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
     from viprig.pipeline import Rigger
     from viprig.prompts import skeleton_prompt
-    from viprig.view import select_view
+    from viprig.view_select import select_view
 
     mesh = trimesh.creation.capsule(height=1.0, radius=0.2)
     sk = Skeleton(np.stack([np.zeros(3), np.linspace(-0.5, 0.5, 3), np.zeros(3)], 1), np.arange(3) - 1)
@@ -488,6 +456,7 @@ def test_pipeline_gives_a_sketch_reading_generator_the_prompt_image(monkeypatch)
     assert img.shape == (1, 3, view.size, view.size) and 0 <= img.min() and img.max() <= 1 and img.std() > 0
 
 
+@pytest.mark.exact
 def test_image_read_from_a_pooled_pyramid_is_the_same_read():
     """Decoding pools the prompt once (`ImageRead.pyramid`); reading from it matches pooling at every call."""
     from viprig.models.adapters import ImageRead

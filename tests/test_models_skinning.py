@@ -5,48 +5,25 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from _tiny_models import VIS_DIM, batch, tiny_config
 
+from viprig.errors import RigError
 from viprig.hub import load_pretrained, save_pretrained
 from viprig.models.shape_encoder import ShapeEncoderConfig
-from viprig.models.skinning_backbone import SkinningBackbone, SkinningBackboneConfig, joint_inputs, kl_loss
+from viprig.models.skinning_backbone import SkinningBackbone, joint_inputs, kl_loss
 from viprig.models.skinning_predictor import (
     VARIANTS,
     SkinningPredictor,
-    SkinningPredictorConfig,
     predict_weights,
     skeleton_tensors,
 )
 from viprig.skeleton import Skeleton
-
-VIS_DIM = 24
-
-
-def tiny_config(variant: str = "full", jpca_depth: int = 2, spatial: bool = False, **kw) -> SkinningPredictorConfig:
-    shape = ShapeEncoderConfig(num_points=64, num_latents=8, dim=16, depth=1, heads=2, num_freqs=2)
-    bb = SkinningBackboneConfig(shape=shape, dim=32, heads=2, joint_depth=1, jpca_depth=jpca_depth, hop_embed_dim=8)
-    return SkinningPredictorConfig(
-        backbone=bb, variant=variant, vis_dim=VIS_DIM, prompt_dim=16, num_queries=kw.pop("num_queries", 4),
-        resampler_depth=1, heads=2, gamma_hidden=8, spatial=spatial, pos_freqs=2, **kw,
-    )  # fmt: skip
 
 
 def random_skeleton(J: int, seed: int = 0) -> Skeleton:
     rng = np.random.default_rng(seed)
     parents = np.array([-1] + [int(rng.integers(0, j)) for j in range(1, J)])
     return Skeleton(rng.uniform(-0.8, 0.8, (J, 3)), parents)
-
-
-def batch(seed: int = 0, B: int = 2, N: int = 150, J: int = 6):
-    """Random inputs with the second sample's last two joints padded."""
-    g = torch.Generator().manual_seed(seed)
-    pts = torch.rand(B, N, 6, generator=g) * 2 - 1
-    joints = torch.rand(B, J, 9, generator=g) * 2 - 1
-    hops = torch.randint(0, 12, (B, J, J), generator=g)
-    mask = torch.ones(B, J, dtype=torch.bool)
-    mask[1, J - 2 :] = False
-    lat = torch.randn(B, 8, 16, generator=g)
-    tokens = torch.randn(B, 10, VIS_DIM, generator=g)  # 1 + 3x3: a CLS token and a patch grid
-    return pts, joints, hops, mask, lat, tokens
 
 
 def positions(B: int = 2, N: int = 150, J: int = 6, seed: int = 1) -> dict:
@@ -66,6 +43,7 @@ def model(variant: str = "full", seed: int = 0, **kw) -> SkinningPredictor:
     return SkinningPredictor(tiny_config(variant, **kw)).eval()
 
 
+@pytest.mark.exact
 @pytest.mark.parametrize("spatial", [False, True])
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_fresh_adapters_give_the_backbone_exactly(variant, spatial):
@@ -206,14 +184,53 @@ def test_kl_loss():
     assert torch.isfinite(kl_loss(log_w, other, mask, pm))
 
 
+# `predict_weights` on 100k vertices and 40 joints (chunks of 8192, joints read 2048 of the vertices), in a fresh
+# interpreter so nothing of the test process counts. Peak growth is VmHWM after resetting it (clear_refs) minus
+# the RSS before the call; torch's tensors are not Python allocations, so tracemalloc would not see them.
+# Measured 66 MB (15 MB of it the (V, J) output); all 100k vertices in one chunk take 212 MB, over the bound.
+PREDICT_PEAK_BOUND_MB = 128
+PREDICT_MEMORY_SCRIPT = r"""
+import json, sys
+sys.path[:0] = sys.argv[1:3]  # tests/ (for _tiny_models) and the repository
+import numpy as np, torch
+from _tiny_models import VIS_DIM, tiny_config
+from viprig.models.skinning_predictor import SkinningPredictor, predict_weights
+from viprig.skeleton import Skeleton
+
+torch.set_num_threads(1)  # per-thread buffers would make the peak depend on the machine
+status = lambda key: next(int(s.split()[1]) for s in open("/proc/self/status") if s.startswith(key)) / 1024
+torch.manual_seed(0)
+model = SkinningPredictor(tiny_config(jpca_depth=1)).eval()
+rng = np.random.default_rng(2)
+sk = Skeleton(rng.uniform(-0.8, 0.8, (40, 3)), np.array([-1] + [int(rng.integers(0, j)) for j in range(1, 40)]))
+v = np.random.default_rng(3).uniform(-1, 1, (100_000, 3)).astype(np.float32)
+lat, tokens = torch.randn(8, 16), torch.randn(10, VIS_DIM)
+predict_weights(model, v[:3000], v[:3000], sk, lat, tokens, chunk=1024)  # first-call allocations happen here
+try:
+    open("/proc/self/clear_refs", "w").write("5")  # VmHWM := VmRSS
+except OSError:
+    pass  # then VmHWM also holds the earlier peak: the growth is overstated, never understated
+before = status("VmRSS:")
+w = predict_weights(model, v, v, sk, lat, tokens, chunk=8192, max_context=2048)
+err = float(np.abs(w.sum(1) - 1).max())
+print(json.dumps({"shape": list(w.shape), "row_err": err, "peak_mb": status("VmHWM:") - before}))
+"""
+
+
 def test_hundred_thousand_vertices_in_bounded_memory():
-    m = model(jpca_depth=1)
-    sk = random_skeleton(40, seed=2)
-    rng = np.random.default_rng(3)
-    v = rng.uniform(-1, 1, (100_000, 3)).astype(np.float32)
-    w = predict_weights(m, v, v, sk, torch.randn(8, 16), torch.randn(10, VIS_DIM), chunk=8192, max_context=2048)
-    assert w.shape == (100_000, 40)
-    np.testing.assert_allclose(w.sum(1), 1, atol=1e-5)
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tests = Path(__file__).resolve().parent
+    cmd = [sys.executable, "-c", PREDICT_MEMORY_SCRIPT, str(tests), str(tests.parent)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["shape"] == [100_000, 40] and out["row_err"] < 1e-5
+    print(f"predict_weights, 100k vertices x 40 joints: peak growth {out['peak_mb']:.0f} MB")
+    assert out["peak_mb"] < PREDICT_PEAK_BOUND_MB, out
 
 
 def test_joint_inputs_follow_the_convention():
@@ -227,6 +244,7 @@ def test_joint_inputs_follow_the_convention():
     assert j.shape == (1, 4, 9) and h.shape == (1, 4, 4) and int(h[0, 2, 3]) == 2 and mk.all()
 
 
+@pytest.mark.exact
 def test_save_load_round_trip(tmp_path):
     m = model("explicit")
     save_pretrained(m, m.config, tmp_path / "skin")
@@ -245,7 +263,7 @@ def test_training_jobs_smoke(tmp_path):
     from dataclasses import dataclass
 
     import trimesh
-    from test_baselines import tube
+    from _toy import tube
 
     from viprig.baselines import bone_heat_weights
     from viprig.models.skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig
@@ -311,21 +329,11 @@ def test_training_jobs_smoke(tmp_path):
     w = predict_weights(pred, v, v, s.skeleton, lat, vis.encode(torch.rand(1, 3, 64, 64)))
     assert w.shape == (len(v), 4)
     from viprig.prompts.positions import prompt_positions
-    from viprig.view import select_view
+    from viprig.view_select import select_view
 
     pos = prompt_positions(s.mesh, s.skeleton, select_view(s.mesh, s.skeleton)[0])
     w = predict_weights(pred, v, v, s.skeleton, lat, vis.encode(torch.rand(1, 3, 64, 64)), positions=pos)
     assert w.shape == (len(v), 4)
-
-    ad_job.model = tiny_config("explicit", spatial=True, map_read=True, read_size=3)  # caches the images too
-    ad_job.out = str(tmp_path / "mr")
-    train_adapters(ad_job, samples, d=Dist(), prompt_fn=fake_prompts)
-    feats = torch.load(tmp_path / "mr" / "features.pt", weights_only=False)
-    assert feats["images"][0].shape == (2, 3, 64, 64) and feats["images"][0].dtype == torch.uint8
-    pred = load_pretrained(SkinningPredictor, tmp_path / "mr")
-    img = torch.rand(1, 3, 64, 64)
-    w = predict_weights(pred, v, v, s.skeleton, lat, vis.encode(img), positions=pos, prompt_image=img)
-    assert w.shape == (len(v), 4) and np.allclose(w.sum(1), 1, atol=1e-5)
 
 
 def test_prompt_grid_positions():
@@ -439,14 +447,16 @@ def _perturb_gamma_head(m: SkinningPredictor) -> None:
     m.gamma_head.mlp[-1].weight.normal_()  # the multiplier varies from point to point
 
 
+@pytest.mark.exact
 def test_pixel_read_fresh_is_the_backbone_and_every_part_trains():
     _fresh_is_the_backbone_and_every_trainable_part_learns(
         model("full", spatial=True, pixel_read=True), _open_gates, **_with_rgb(positions())
     )
-    with pytest.raises(ValueError, match="spatial"):
+    with pytest.raises(RigError, match="spatial"):
         model("full", spatial=False, pixel_read=True)
 
 
+@pytest.mark.exact
 def test_pixel_read_point_sees_its_own_paint_only():
     """Repainting the pixel under one point changes that point's adapter output and no other point's."""
     m = model("full", spatial=True, pixel_read=True)
@@ -466,60 +476,18 @@ def test_pixel_read_point_sees_its_own_paint_only():
     assert change[0] > 0 and torch.equal(change[1:], torch.zeros(2))
 
 
-def test_local_gamma_is_the_backbone_fresh_trains_every_part_and_keeps_edits_local():
-    """A local γ head: identity at init, no resampler, and a repaint changes only the repainted points."""
-    m = model("explicit", spatial=True, pixel_read=True, local_gamma=True)
-    assert m.resampler is None and m.gamma_head.attn is None
-    pts, joints, hops, mask, lat, tokens = batch()
-    pos = _with_rgb(positions())
-    _fresh_is_the_backbone_and_every_trainable_part_learns(m, _perturb_gamma_head, **pos)
-    m.eval()
-    edited = {k: v.clone() for k, v in pos.items()}
-    edited["point_pos"][:, :20, 3:] = torch.tensor([1.0, 0.0, 0.0])  # paint the first 20 points red
-    with torch.no_grad():
-        a = m(pts, joints, hops, mask, lat, tokens, **pos)
-        b = m(pts, joints, hops, mask, lat, torch.randn_like(tokens), **edited)  # other tokens: not read
-    change = (a - b).abs().sum(-1)  # (B, N)
-    assert (change[:, :20] > 0).any() and torch.equal(change[:, 20:], torch.zeros_like(change[:, 20:]))
-    for bad in ({"variant": "full"}, {"pixel_read": False}):
-        with pytest.raises(ValueError, match="local_gamma"):
-            model(
-                bad.get("variant", "explicit"), spatial=True, pixel_read=bad.get("pixel_read", True), local_gamma=True
-            )
-
-
-def test_map_read_is_the_backbone_fresh_trains_every_part_and_reads_only_near_each_point():
-    """The γ head's map read: identity at init, every part trains, and paint far from a point does not reach it."""
-    m = model("explicit", spatial=True, map_read=True, read_size=3, read_radii=(0.1,))
-    tokens = batch()[-1]
-    img = torch.rand(2, 3, 32, 32, generator=torch.Generator().manual_seed(4))
-    _fresh_is_the_backbone_and_every_trainable_part_learns(m, _perturb_gamma_head, **positions(), prompt_image=img)
-    assert any(n.startswith("gamma_head.read.") for n, _ in m.named_parameters())
-    m.eval()
-    head, h = m.gamma_head, torch.randn(1, 2, 32)
-    rows = torch.tensor([[[-0.6, -0.6, 1.0], [0.6, 0.6, 1.0]]])
-    z = m.resampler(tokens[:1])
-    edited = img[:1].clone()
-    edited[..., 20:, 20:] = 1.0  # repaint the bottom-right corner, around the second point only
-    with torch.no_grad():
-        a, b = (head(h, z, rows, m.resampler.token_positions(), im) for im in (img[:1], edited))
-    assert a[0, 0] == b[0, 0] and a[0, 1] != b[0, 1]
-    with pytest.raises(ValueError, match="map_read"):
-        model("full", spatial=True, map_read=True)
-
-
-@pytest.mark.parametrize("kind", [{}, {"pixel_read": True}, {"variant": "explicit", "map_read": True}])
+@pytest.mark.parametrize("kind", [{}, {"pixel_read": True}, {"variant": "explicit", "pixel_read": True}])
 def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatch, kind):
     """`Rigger.predict_skinning` hands a spatial model the positions of the view the prompt was drawn in."""
     import trimesh
-    from test_baselines import tube
+    from _toy import tube
 
-    import viprig.prompts.positions as positions
+    import viprig.models.skinning_predictor as predictor
     from viprig.baselines import bone_heat_weights
     from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
     from viprig.pipeline import Rigger
     from viprig.prompts import rigidity_prompt
-    from viprig.view import select_view
+    from viprig.view_select import select_view
 
     V, F = tube(n_rings=16, n_sides=10, radius=0.15)
     mesh = trimesh.Trimesh(V, F, process=False)
@@ -531,14 +499,9 @@ def test_pipeline_gives_a_spatial_predictor_the_prompt_view_positions(monkeypatc
     pred = SkinningPredictor(cfg).eval()  # a pixel-read model fails on 3-column positions: it runs only on 6
     vis = VisualEncoder(VisualEncoderConfig(hidden_size=VIS_DIM, num_layers=1, heads=2)).eval()
     seen = []
-    real = positions.prompt_positions
-    monkeypatch.setattr(positions, "prompt_positions", lambda *a, **k: seen.append(a[2]) or real(*a, **k))
+    real = predictor.prompt_positions
+    monkeypatch.setattr(predictor, "prompt_positions", lambda *a, **k: seen.append(a[2]) or real(*a, **k))
     view = select_view(mesh, sk)[0]
     prompt = rigidity_prompt(mesh, bone_heat_weights(V, F, sk), view)
-    images = []
-    if cfg.map_read:  # a map-reading model gets the prompt image itself
-        read = pred.gamma_head.read
-        monkeypatch.setattr(read, "forward", lambda img, pos, f=read.forward: images.append(img) or f(img, pos))
     w = Rigger(skinning_model=pred, visual_encoder=vis).predict_skinning(mesh, sk, prompt, view)
     assert w.shape == (len(V), 3) and seen == [view]
-    assert bool(images) == cfg.map_read and all(im.shape == (1, 3, view.size, view.size) for im in images)

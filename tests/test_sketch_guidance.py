@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from _tiny_models import MEDIA_DIM, tiny_generator
 from _toy import cross
-from test_models_skeleton import MEDIA_DIM, tiny_generator
 
 from viprig.errors import RigError
 from viprig.models.sketch_guidance import SketchGuide, to_bin_space
@@ -90,6 +90,7 @@ def test_bad_guides_are_clear_errors():
         _guide(np.zeros((1, 3)), np.zeros((0, 2), int), sigma_uv=0.0)
 
 
+@pytest.mark.exact
 def test_guided_decoding_draws_the_sketch_with_an_untrained_backbone():
     """A random backbone under the guide returns the drawn tree: same joints (to a bin), same bones."""
     sk = _tree()
@@ -112,10 +113,10 @@ def test_guided_decoding_draws_the_sketch_with_an_untrained_backbone():
 
 
 def test_rigger_decodes_under_the_guide_when_the_config_asks():
-    from viprig.bench.skeleton import backbone_with_guidance, with_guidance
+    from viprig.bench.skeleton import backbone_with_guidance
     from viprig.metrics import skeleton_cd
     from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
-    from viprig.pipeline import Rigger
+    from viprig.pipeline import PipelineConfig, Rigger
     from viprig.prompts import skeleton_prompt
     from viprig.view import View
 
@@ -124,14 +125,14 @@ def test_rigger_decodes_under_the_guide_when_the_config_asks():
     prompt = skeleton_prompt(mesh, sk, view)
     vis = VisualEncoder(VisualEncoderConfig(hidden_size=MEDIA_DIM, num_layers=1, heads=2)).eval()
     gen = tiny_generator("full")
-    for model in (with_guidance(gen, True), backbone_with_guidance(gen)):
-        assert model.config.sketch_guidance
+    for model in (gen, backbone_with_guidance(gen)):
         out = Rigger(skeleton_model=model, visual_encoder=vis).generate_skeleton(mesh, prompt, view)
         assert out.num_joints == sk.num_joints and skeleton_cd(out, sk)["j2j"] < 2.0
-    off = with_guidance(gen, False)
-    assert not off.config.sketch_guidance
-    for (k, a), b in zip(gen.state_dict().items(), off.state_dict().values(), strict=True):
-        assert torch.equal(a, b), k
+    off = Rigger(skeleton_model=gen, visual_encoder=vis, config=PipelineConfig(sketch_guidance=False))
+    unguided = off.generate_skeleton(mesh, prompt, view, max_joints=sk.num_joints + 3)
+    assert unguided.num_joints != sk.num_joints or skeleton_cd(unguided, sk)["j2j"] >= 2.0
+    guided = off.generate_skeleton(mesh, prompt, view, guidance=True)  # the call's choice wins over the config's
+    assert guided.num_joints == sk.num_joints and skeleton_cd(guided, sk)["j2j"] < 2.0
 
 
 def test_the_end_waits_for_every_drawn_joint():
@@ -158,6 +159,7 @@ def test_the_end_waits_for_every_drawn_joint():
     assert g.log_potential()[EOS] == pytest.approx(np.log(1e-5))  # 2 × drawn reached: the decoder may stop
 
 
+@pytest.mark.exact
 def test_backbone_with_guidance_is_the_bare_backbone_under_the_guide():
     """The bench's "nothing learned" row: with a prompt it decodes token for token as the backbone alone."""
     from viprig.bench.skeleton import backbone_with_guidance

@@ -56,10 +56,28 @@ def config_from_dict(cls: type[C], data: dict) -> C:
     """
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
+    data = _drop_retired(cls, data)
     unknown = sorted(set(data) - names)
     if unknown:
         raise RigError(f"{cls.__name__} has no field(s) {unknown}; the config was written by another version.")
     return cls(**{k: _coerce(hints[k], v) for k, v in data.items()})
+
+
+def _drop_retired(cls: type, data: dict) -> dict:
+    """``data`` without the fields ``cls.RETIRED`` names (moved elsewhere, or variants no longer built).
+
+    A retired field maps to None (dropped whatever its value: an inference option, now in the pipeline
+    config) or to the value that meant "off"; a config that had such a variant on cannot be rebuilt.
+    """
+    retired = getattr(cls, "RETIRED", {})
+    for name in sorted(set(data) & set(retired)):
+        off = retired[name]
+        if off is not None and data[name] != off:
+            raise RigError(
+                f"This {cls.__name__} was trained with {name}={data[name]!r}, a variant this version no longer "
+                "builds (docs/DEVIATIONS.md names the commit that had it)."
+            )
+    return {k: v for k, v in data.items() if k not in retired}
 
 
 def _coerce(tp: Any, value: Any) -> Any:
@@ -148,6 +166,29 @@ def read_config(directory: str | os.PathLike) -> dict:
     if int(meta.get("format_version", 0)) > FORMAT_VERSION:
         raise RigError(f"{path} has format_version {meta['format_version']}; this ViP-Rig reads ≤ {FORMAT_VERSION}.")
     return meta
+
+
+def save_config_file(config: Any, path: str | os.PathLike) -> Path:
+    """Write a dataclass config alone as JSON (a pipeline config beside the model folders, a recipe)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
+    return path
+
+
+def load_config_file(config_class: type[C], path: str | os.PathLike) -> C:
+    """The dataclass config `save_config_file` wrote.
+
+    Raises:
+        RigError: when the file cannot be read or has fields the dataclass does not.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise RigError(f"Cannot read {config_class.__name__} from {path}: {err}.") from err
+    if not isinstance(data, dict):
+        raise RigError(f"{path} does not hold a {config_class.__name__} (expected a JSON object).")
+    return config_from_dict(config_class, data)
 
 
 def load_config(config_class: type[C], directory: str | os.PathLike) -> C:

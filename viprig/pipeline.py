@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -20,9 +20,15 @@ from PIL import Image
 if TYPE_CHECKING:  # torch loads only when a model runs, so `import viprig` stays light
     import torch
 
-    from .render import RenderBuffers
+    from .models.skeleton_generator import SkeletonGenerator
+    from .models.skinning_backbone import SkinningBackbone
+    from .models.skinning_predictor import SkinningPredictor
+    from .models.visual_encoder import VisualEncoder
 
 from .errors import RigError
+from .models.decode_options import DecodeOptions
+from .models.level_match import LEVEL_BANDS
+from .prompts.parsed import RigidityPaint, SkeletonSketch
 from .prompts.positions import view_positions
 from .rig import Rig, check_weights
 from .skeleton import Skeleton
@@ -30,8 +36,7 @@ from .view import View
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 DEFAULT_CHECKPOINTS = ASSETS / "checkpoints"
-DEFAULT_MAX_JOINTS = 128  # above every rig we know of (SynthRig ≤ 92, the artist rigs ≤ 51); decoding stops there
-SKIN_PRUNE = 0.15  # Puppeteer's post-filter (filter_thre): drop weights below 0.15·rowmax, renormalize
+PIPELINE_CONFIG = "pipeline.json"  # beside the model folders: how the Rigger uses them
 SHAPE_SEED = 0  # surface samples for the shape encoder: fixed, so a mesh always gets the same latents
 
 Progress = Callable[[float, str], None]
@@ -42,19 +47,52 @@ def _no_progress(fraction: float, message: str) -> None:
 
 
 @dataclass
+class PipelineConfig:
+    """How the `Rigger` uses its models: inference options, nothing that changes a weight.
+
+    Saved as ``pipeline.json`` beside the model folders (`save_pipeline_config`); the defaults are the
+    shipped settings.
+
+    Attributes:
+        sketch_guidance: with a drawing, decode under `viprig.models.sketch_guidance` by default (the drawn
+            joints and bones as a product of experts with the logits; nothing learned).
+        guide_sigma_uv: the guide's candidate spread across the view, in bins.
+        guide_sigma_depth: its spread along the view ray, in bins.
+        guide_eps: the mass it leaves to everything the drawing does not ask for.
+        max_joints: decoding stops there (above every rig we know of: SynthRig ≤ 92, the artist rigs ≤ 51).
+        level_match: with a painting, put each painted vertex's entropy in its level's band
+            (`viprig.models.level_match`; nothing learned).
+        level_bands: the ``(low, high)`` normalized-entropy band of each level, rigid to flexible.
+        skin_prune: drop weights below ``skin_prune · rowmax`` and renormalize (Puppeteer's filter_thre).
+    """
+
+    sketch_guidance: bool = True
+    guide_sigma_uv: float = 0.5
+    guide_sigma_depth: float = 1.0
+    guide_eps: float = 1e-5
+    max_joints: int = 128
+    level_match: bool = True
+    level_bands: tuple[tuple[float, float], ...] = LEVEL_BANDS
+    skin_prune: float = 0.15
+
+
+@dataclass
 class Rigger:
     """Holds the loaded models; every method validates its input and raises `RigError`.
 
     Attributes:
         skeleton_model: stage 1, a `SkeletonGenerator` (backbone + R_skel + adapters), or None.
-        skinning_model: stage 2, a `SkinningPredictor`, or None (skinning falls back to bone heat).
+        skinning_model: stage 2, a `SkinningPredictor` or a bare `SkinningBackbone`, or None (skinning falls
+            back to bone heat).
         visual_encoder: the frozen `E_vis` shared by both stages' prompts, or None.
+        config: how the models are used (`PipelineConfig`).
         info: what was loaded from where (shown in the app header).
     """
 
-    skeleton_model: object | None = None
-    skinning_model: object | None = None
-    visual_encoder: object | None = None
+    skeleton_model: SkeletonGenerator | None = None
+    skinning_model: SkinningPredictor | SkinningBackbone | None = None
+    visual_encoder: VisualEncoder | None = None
+    config: PipelineConfig = field(default_factory=PipelineConfig)
     info: dict = field(default_factory=dict)
 
     @property
@@ -66,8 +104,8 @@ class Rigger:
 
     # ------------------------------------------------------------------ views
     def select_view(self, mesh: trimesh.Trimesh, skeleton: Skeleton | None = None) -> View:
-        """The canonical view that best shows the mesh (and skeleton); see `viprig.view.select_view`."""
-        from .view import select_view
+        """The canonical view that best shows the mesh (and skeleton); see `viprig.view_select.select_view`."""
+        from .view_select import select_view
 
         _check_mesh(mesh)
         view, _scores = select_view(mesh, skeleton)
@@ -84,7 +122,7 @@ class Rigger:
         temperature: float = 0.0,
         top_k: int = 0,
         top_p: float = 1.0,
-        max_joints: int | None = DEFAULT_MAX_JOINTS,
+        max_joints: int | None = None,
         method: str = "model",
         guidance: bool | None = None,
         progress: Progress = _no_progress,
@@ -93,16 +131,17 @@ class Rigger:
 
         Args:
             mesh: a mesh in the model frame (`viprig.load_mesh`).
-            prompt: None for the backbone alone (auto rig), or a skeletal prompt — a PIL image / array
-                (composite over the rendering or an RGBA stroke layer) or the app's editor dict.
-            view: the view the prompt was drawn in (chosen automatically when None).
+            prompt: None for the backbone alone (auto rig), or a skeletal prompt — a `SkeletonSketch`, a PIL
+                image / array (composite over the rendering or an RGBA stroke layer) or the app's editor dict.
+            view: the view the prompt was drawn in (a `SkeletonSketch` carries its own; chosen
+                automatically when None).
             seed: decoding seed (used when ``temperature > 0``) — same inputs and seed, same skeleton.
             temperature: 0 decodes greedily; > 0 samples with ``top_k`` / ``top_p``.
-            max_joints: stop after this many joints.
+            max_joints: stop after this many joints (None: the pipeline config's).
             method: ``"model"`` (the learned stage 1) or ``"lift"`` (lift the drawn joints into the mesh
                 geometrically, `viprig.sketch`; needs a prompt, ignores the decoding options).
             guidance: with a prompt, hold the learned model to the drawn joints and bones
-                (`viprig.models.sketch_guidance`); None takes the weights' setting (on for the shipped ones).
+                (`viprig.models.sketch_guidance`); None takes the pipeline config's setting (on when shipped).
             progress: ``progress(fraction, message)`` callback.
 
         Returns:
@@ -111,44 +150,40 @@ class Rigger:
         _check_mesh(mesh)
         if method not in ("model", "lift"):
             raise RigError(f"Unknown skeleton method {method!r}; use 'model' or 'lift'.")
-        image = buffers = None
+        sketch = buffers = None
         if prompt is not None:
-            from .prompts.drawing import read_skeleton_drawing
-            from .render import render_buffers
-
-            view = view if view is not None else self.select_view(mesh)
             progress(0.1, "reading the sketch")
-            buffers = render_buffers(mesh, view)  # the background to read strokes off, and depth for the lift
-            image = read_skeleton_drawing(prompt, background=Image.fromarray(buffers.color), size=view.size)
+            sketch, buffers = self._read(prompt, view, mesh, SkeletonSketch)
         if self.skeleton_model is None or method == "lift":
-            if image is None:
+            if sketch is None:
                 raise RigError("Auto rig needs the skeleton weights, which are not installed; draw a skeleton instead.")
             from .sketch import sketch_skeleton
 
             progress(0.5, "lifting the sketch into the mesh")
-            return sketch_skeleton(mesh, image, view, buffers=buffers)
+            return sketch_skeleton(mesh, sketch, buffers=buffers)
         import torch
 
-        model = self.skeleton_model
+        model, c = self.skeleton_model, self.config
+        options = DecodeOptions(
+            greedy=temperature <= 0, temperature=max(float(temperature), 1e-6), top_k=int(top_k), top_p=float(top_p),
+            seed=int(seed), max_joints=c.max_joints if max_joints is None else max_joints,
+        )  # fmt: skip
+        guide = None
+        if sketch is not None and (c.sketch_guidance if guidance is None else guidance):
+            from .sketch import sketch_guide
+
+            opts = {"sigma_uv": c.guide_sigma_uv, "sigma_depth": c.guide_sigma_depth, "eps": c.guide_eps}
+            guide = sketch_guide(mesh, sketch, buffers=buffers, **opts)
         progress(0.2, "encoding the shape")
         with torch.inference_mode():
             latents = _shape_latents(model.backbone, mesh)
-            pixels = None if image is None else _image_tensor(image)
+            pixels = None if sketch is None else _image_tensor(sketch.image)
             tokens = self._prompt_tokens(pixels)
             progress(0.4, "generating joints")
             return model.generate(
-                latents,
-                tokens,
-                greedy=temperature <= 0,
-                temperature=max(float(temperature), 1e-6),
-                top_k=int(top_k),
-                top_p=float(top_p),
-                seed=int(seed),
-                max_joints=max_joints,
-                project=None if image is None else partial(view_positions, view),
-                prompt_image=pixels if model.config.sketch_read else None,
-                guide=None if image is None else self._guide(mesh, image, view, guidance, buffers),
-            )
+                latents, tokens, options, guide=guide, prompt_image=pixels,
+                project=None if sketch is None else partial(view_positions, sketch.view),
+            )  # fmt: skip
 
     # ------------------------------------------------------------------ stage 2
     def predict_skinning(
@@ -164,8 +199,10 @@ class Rigger:
         Args:
             mesh: a mesh in the model frame.
             skeleton: a `Skeleton` in the same frame.
-            prompt: None for the backbone alone, or a rigidity painting (image, stroke layer or editor dict).
-            view: the view the painting was made in (chosen automatically when None).
+            prompt: None for the backbone alone, or a rigidity painting (a `RigidityPaint`, an image, a stroke
+                layer or the app's editor dict).
+            view: the view the painting was made in (a `RigidityPaint` carries its own; chosen
+                automatically when None).
             progress: ``progress(fraction, message)`` callback.
 
         Returns:
@@ -174,15 +211,10 @@ class Rigger:
         _check_mesh(mesh)
         if not isinstance(skeleton, Skeleton):
             raise RigError(f"predict_skinning needs a viprig.Skeleton; got {type(skeleton).__name__}.")
-        image = buffers = None
+        paint = buffers = None
         if prompt is not None:
-            from .prompts.drawing import read_rigidity_drawing
-            from .render import render_buffers
-
-            view = view if view is not None else self.select_view(mesh, skeleton)
             progress(0.1, "reading the rigidity painting")
-            buffers = render_buffers(mesh, view)  # the background to read paint off, and depth for the positions
-            image = read_rigidity_drawing(prompt, background=Image.fromarray(buffers.color), size=view.size)
+            paint, buffers = self._read(prompt, view, mesh, RigidityPaint, skeleton)
         vertices = np.asarray(mesh.vertices, np.float32)
         if self.skinning_model is None:
             from .baselines import bone_heat_weights
@@ -195,31 +227,25 @@ class Rigger:
         from .models.level_match import spread_levels
         from .models.skinning_predictor import SkinningPredictor, predict_weights
         from .prompts.drawing import lift_rigidity
-        from .prompts.positions import prompt_positions, with_pixels
 
-        model = self.skinning_model
+        model, c = self.skinning_model, self.config
+        predictor = model if isinstance(model, SkinningPredictor) else None
         progress(0.3, "encoding the shape")
         with torch.inference_mode():
-            latents = _shape_latents(getattr(model, "backbone", model), mesh)
-            pixels = None if image is None else _image_tensor(image)
-            tokens = self._prompt_tokens(pixels)
+            latents = _shape_latents(predictor.backbone if predictor is not None else model, mesh)
+            tokens = self._prompt_tokens(None if paint is None or predictor is None else _image_tensor(paint.image))
             progress(0.5, "predicting weights")
             normals = np.asarray(mesh.vertex_normals, np.float32)
-            net = model if (tokens is not None or not isinstance(model, SkinningPredictor)) else model.backbone
-            prompted = tokens is not None and isinstance(model, SkinningPredictor)
-            spatial = prompted and model.config.spatial
-            matched = prompted and model.config.level_match
-            positions = prompt_positions(mesh, skeleton, view, buffers) if spatial else None  # each point's place
-            if spatial and model.config.pixel_read:
-                positions = tuple(with_pixels(p, image) for p in positions)  # and the paint right there
-            reads = spatial and model.config.map_read
-            levels = None
-            if matched:  # the level painted over each vertex, and over the hidden ones the nearest visible level
-                painted = lift_rigidity(image, mesh, view, buffers=buffers)
-                levels = spread_levels(vertices, painted, buffers.visible_vertices(mesh.faces, len(vertices)))
+            net = model if tokens is not None or predictor is None else predictor.backbone
+            positions = levels = None
+            if tokens is not None:
+                positions = predictor.prepare(mesh, skeleton, paint, buffers)
+                if c.level_match:  # the level painted over each vertex, and over the hidden ones the nearest visible
+                    painted = lift_rigidity(paint, mesh, buffers=buffers)
+                    levels = spread_levels(vertices, painted, buffers.visible_vertices(mesh.faces, len(vertices)))
             w = predict_weights(
-                net, vertices, normals, skeleton, latents[0], tokens, prune=SKIN_PRUNE, positions=positions,
-                prompt_image=pixels if reads else None, levels=levels,
+                net, vertices, normals, skeleton, latents[0], tokens, prune=c.skin_prune, positions=positions,
+                levels=levels, level_bands=c.level_bands,
             )  # fmt: skip
         return check_weights(w, len(vertices), skeleton.num_joints)
 
@@ -230,15 +256,18 @@ class Rigger:
         weights = self.predict_skinning(mesh, skeleton, prompt=rigidity_prompt, view=view)
         return Rig(mesh=mesh, skeleton=skeleton, weights=weights)
 
-    def _guide(self, mesh: trimesh.Trimesh, image, view: View, on: bool | None, buffers: RenderBuffers | None = None):
-        """The sketch guide of a drawn prompt when decoding is guided (``on``, or the weights' setting)."""
-        c = self.skeleton_model.config
-        if not (c.sketch_guidance if on is None else on):
-            return None
-        from .sketch import sketch_guide
+    def _read(self, prompt, view: View | None, mesh: trimesh.Trimesh, kind: type, skeleton: Skeleton | None = None):
+        """A prompt as ``kind`` (`SkeletonSketch` or `RigidityPaint`), and the render buffers of its view.
 
-        opts = {"sigma_uv": c.guide_sigma_uv, "sigma_depth": c.guide_sigma_depth, "eps": c.guide_eps}
-        return sketch_guide(mesh, image, view, buffers=buffers, **opts)
+        A drawing is read here, once, over the rendering of ``view`` (the background its strokes go on).
+        """
+        from .render import render_buffers
+
+        if isinstance(prompt, kind):
+            return prompt, render_buffers(mesh, prompt.view, color=False)
+        view = view if view is not None else self.select_view(mesh, skeleton)
+        buffers = render_buffers(mesh, view)
+        return kind.read(prompt, view, background=Image.fromarray(buffers.color)), buffers
 
     def _prompt_tokens(self, pixels: torch.Tensor | None) -> torch.Tensor | None:
         """E_vis tokens of a prompt read by `_image_tensor` (None for no prompt)."""
@@ -276,8 +305,10 @@ def load(path: str | os.PathLike | None = None, *, device: str = "cpu") -> Rigge
     """Load the ViP-Rig pipeline (CLIP-style single entry point).
 
     Looks in the folder for ``skeleton-generator/`` (or ``skeleton-backbone/``), ``skinning-predictor/``
-    (or ``skinning-backbone/``) and ``visual-encoder/``, each holding config.json + model.safetensors.
-    Parts that are missing are reported in `Rigger.description` and fall back as documented there.
+    (or ``skinning-backbone/``) and ``visual-encoder/``, each holding config.json + model.safetensors, and
+    for ``pipeline.json`` (a `PipelineConfig`; without it, the defaults, with any inference options that
+    older model configs still carry). Parts that are missing are reported in `Rigger.description` and fall
+    back as documented there.
 
     Args:
         path: a checkpoints folder; defaults to the weights embedded in ``assets/checkpoints``.
@@ -286,7 +317,7 @@ def load(path: str | os.PathLike | None = None, *, device: str = "cpu") -> Rigge
     Returns:
         A `Rigger`.
     """
-    from .hub import load_pretrained, read_config
+    from .hub import config_from_dict, load_config_file, load_pretrained, read_config
     from .models.skeleton_backbone import SkeletonBackbone
     from .models.skeleton_generator import SkeletonGenerator
     from .models.skinning_backbone import SkinningBackbone
@@ -306,16 +337,24 @@ def load(path: str | os.PathLike | None = None, *, device: str = "cpu") -> Rigge
         return str(card.get("summary", d.name))
 
     skeleton = skinning = visual = None
+    legacy: dict = {}  # inference options older model configs carried
     if d := find("skeleton-generator"):
         skeleton, info["skeleton"] = load_pretrained(SkeletonGenerator, d, map_location=device), label(d)
+        legacy.update(read_config(d)["config"])
     elif d := find("skeleton-backbone"):
         bb = load_pretrained(SkeletonBackbone, d, map_location=device)
         skeleton, info["skeleton"] = SkeletonGenerator.from_backbone(bb).eval(), label(d) + " (no adapters)"
     if d := find("skinning-predictor"):
         skinning, info["skinning"] = load_pretrained(SkinningPredictor, d, map_location=device), label(d)
+        legacy.update(read_config(d)["config"])
     elif d := find("skinning-backbone"):
         skinning, info["skinning"] = load_pretrained(SkinningBackbone, d, map_location=device), label(d)
     if d := find("visual-encoder"):
         visual = load_pretrained(VisualEncoder, d, map_location=device)
         info["visual"] = label(d)
-    return Rigger(skeleton_model=skeleton, skinning_model=skinning, visual_encoder=visual, info=info)
+    if (root / PIPELINE_CONFIG).is_file():
+        config = load_config_file(PipelineConfig, root / PIPELINE_CONFIG)
+    else:
+        names = {f.name for f in fields(PipelineConfig)}
+        config = config_from_dict(PipelineConfig, {k: v for k, v in legacy.items() if k in names})
+    return Rigger(skeleton_model=skeleton, skinning_model=skinning, visual_encoder=visual, config=config, info=info)

@@ -3,39 +3,37 @@
 Checkpoints come from ``--weights`` (the shipped ones by default); the ablation variants, trained with
 the same budget, from ``--ablations DIR`` holding ``skeleton-{prefix,ca4,ca2,full}/`` and
 ``skinning-{explicit,no_point,no_joint,full}/`` model folders, plus our deviations from the paper when
-present: ``skeleton-spatial/`` and ``skeleton-coverage/`` (full fusion with spatial anchors, and with
-coverage too), ``skinning-pixel/`` and ``skinning-explicit_pixel/`` (spatial full / explicit with pixel
-read). ``--shipped`` adds a row for the shipped weights when they were trained apart from the ablations
-(longer, for instance). Level matching (`viprig.models.level_match`) learns nothing, so the skinning table
-also has each paper variant with it, and, for a level-matching shipped model, that model without it and
-the bare backbone with it. Sketch-guided decoding (`viprig.models.sketch_guidance`) learns nothing either:
-the skeleton table has the bare backbone and the paper's ``full`` with it, and a guided shipped model
-without it; when the ablations were trained on another backbone than the shipped one, that backbone alone
-gets a row too.
+present: ``skeleton-spatial/`` and ``skeleton-sketch_read/`` (full fusion with spatial anchors, and with
+the sketch read too), ``skinning-pixel/``, ``skinning-explicit_pixel/`` and ``skinning-sharp_repaints/``
+(spatial full / explicit with pixel read, and trained on sharp repaints). ``--shipped`` adds a row for
+the shipped weights when they were trained apart from the ablations (longer, for instance).
+
+Level matching and sketch guidance learn nothing (`PipelineConfig` options), so every learned row is
+measured without them, and beside it: each paper skinning variant with level matching, the paper's
+``full`` skeleton generator with the guide, the shipped models without them, and the bare backbones
+with them. When the ablations were trained on another backbone than the shipped one, that backbone
+alone gets a row too.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from .report import record, record_rows  # noqa: E402
 
-FUSIONS = ("prefix", "ca4", "ca2", "full", "spatial", "coverage", "sketch_read")
-INJECTIONS = ("explicit", "no_point", "no_joint", "full", "pixel", "explicit_pixel", "local_gamma", "sharp_repaints",
-              "map_read")  # fmt: skip
-LABELS = {  # our deviations from the paper
+FUSIONS = ("prefix", "ca4", "ca2", "full", "spatial", "sketch_read")
+INJECTIONS = ("explicit", "no_point", "no_joint", "full", "pixel", "explicit_pixel", "sharp_repaints")
+LABELS = {  # our deviations from the paper (retired ones, with the runs that measured them: docs/DEVIATIONS.md)
     "spatial": "full + spatial anchors",
-    "coverage": "full + spatial anchors + coverage",
     "sketch_read": "full + spatial anchors + sketch read",
     "pixel": "full + pixel read",
     "explicit_pixel": "explicit + pixel read",
-    "local_gamma": "explicit + pixel read, local γ",
     "sharp_repaints": "explicit + pixel read, sharp repaints",
-    "map_read": "explicit + pixel read, sharp repaints + map read",
 }
 
 
@@ -82,11 +80,13 @@ def run_skeleton(args, splits) -> None:
         "sketch lift (geometry only, no learning)": lambda c: sketch_skeleton(c.mesh, c.skeleton_prompt, c.view),
     }
 
-    def prompted(model):
-        r = Rigger(skeleton_model=model, visual_encoder=base.visual_encoder)
+    def prompted(model, guided: bool):
+        r = Rigger(skeleton_model=model, visual_encoder=base.visual_encoder,
+                   config=replace(base.config, sketch_guidance=guided))  # fmt: skip
         return lambda c: r.generate_skeleton(c.mesh, c.skeleton_prompt, c.view)
 
-    methods["backbone + sketch guidance (nothing learned)"] = prompted(sk.backbone_with_guidance(base.skeleton_model))
+    bare = sk.backbone_with_guidance(base.skeleton_model)
+    methods["backbone + sketch guidance (nothing learned)"] = prompted(bare, True)
     variants = _load_variants(Path(args.ablations), "skeleton", FUSIONS)
     ref = base.skeleton_model.backbone.state_dict()
     if any(any(not v.backbone.state_dict()[k].equal(t) for k, t in ref.items()) for v in variants.values()):
@@ -94,15 +94,14 @@ def run_skeleton(args, splits) -> None:
         methods["backbone alone (the ablation rows' backbone)"] = lambda c: ablation_bb.generate_skeleton(
             c.mesh, view=c.view
         )
-    for name, model in variants.items():
-        methods[f"ViP-Rig {LABELS.get(name, name)}"] = prompted(model)
+    for name, model in variants.items():  # as trained: the learned prompt path alone
+        methods[f"ViP-Rig {LABELS.get(name, name)}"] = prompted(model, False)
         if name == "full":
-            methods["ViP-Rig full + sketch guidance"] = prompted(sk.with_guidance(model, True))
+            methods["ViP-Rig full + sketch guidance"] = prompted(model, True)
     if args.shipped or not any(m.startswith("ViP-Rig") for m in methods):
-        methods["ViP-Rig (shipped)"] = prompted(base.skeleton_model)
-        if base.skeleton_model.config.sketch_guidance:
-            unguided = sk.with_guidance(base.skeleton_model, False)
-            methods["ViP-Rig (shipped) without sketch guidance"] = prompted(unguided)
+        methods["ViP-Rig (shipped)"] = prompted(base.skeleton_model, base.config.sketch_guidance)
+        if base.config.sketch_guidance:
+            methods["ViP-Rig (shipped) without sketch guidance"] = prompted(base.skeleton_model, False)
     if args.only:
         methods = {k: m for k, m in methods.items() if any(o in k for o in args.only)}
         if not methods:
@@ -132,19 +131,20 @@ def run_skinning(args, splits) -> None:
         "backbone alone (Puppeteer-style, no prompt)": lambda c: backbone_only.predict_skinning(c.mesh, c.skeleton),
     }
     riggers = {}
-    models = {}
+    models = {}  # label -> (model, level matching on)
     for name, model in _load_variants(Path(args.ablations), "skinning", INJECTIONS).items():
-        models[LABELS.get(name, name)] = model
+        models[LABELS.get(name, name)] = (model, False)
         if name in VARIANTS:  # level matching is a step after any network: the paper's variants with it too
-            models[f"{name} + level match"] = skn.with_level_match(model)
+            models[f"{name} + level match"] = (model, True)
     shipped = base.skinning_model
     if args.shipped or not models:
-        models["(shipped)"] = shipped
-        if getattr(shipped.config, "level_match", False):  # what it adds, and what it does with nothing learned
-            models["(shipped) without level match"] = skn.with_level_match(shipped, on=False)
-            models["backbone + level match (no learning)"] = skn.backbone_with_level_match(shipped)
-    for label, model in models.items():
-        riggers[label] = r = Rigger(skinning_model=model, visual_encoder=base.visual_encoder)
+        models["(shipped)"] = (shipped, base.config.level_match)
+        if base.config.level_match:  # what it adds, and what it does with nothing learned
+            models["(shipped) without level match"] = (shipped, False)
+            models["backbone + level match (no learning)"] = (skn.fresh_adapters(shipped), True)
+    for label, (model, matched) in models.items():
+        config = replace(base.config, level_match=matched)
+        riggers[label] = r = Rigger(skinning_model=model, visual_encoder=base.visual_encoder, config=config)
         methods[label if label.startswith("backbone") else f"ViP-Rig {label}"] = lambda c, r=r: r.predict_skinning(
             c.mesh, c.skeleton, c.rigidity_prompt, c.view
         )

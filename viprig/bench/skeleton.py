@@ -52,17 +52,8 @@ def table(results: dict[str, dict]) -> dict:
     return {"columns": cols, "rows": rows}
 
 
-def with_guidance(model, on: bool = True):
-    """The same `SkeletonGenerator` weights with sketch-guided decoding on or off."""
-    from ..models.skeleton_generator import SkeletonGenerator
-
-    out = SkeletonGenerator(dataclasses.replace(model.config, sketch_guidance=on)).eval()
-    out.load_state_dict(model.state_dict())
-    return out
-
-
 def backbone_with_guidance(model):
-    """``model``'s frozen backbone decoded under sketch guidance, nothing learned.
+    """``model``'s frozen backbone with fresh gated adapters: decoded under the guide, nothing learned.
 
     Fresh gated adapters (gates at zero) leave every logit exactly as the backbone's, whatever the prompt
     tokens; a fresh ``prefix`` resampler would not, its random tokens enter the decoder's input.
@@ -70,6 +61,6 @@ def backbone_with_guidance(model):
     from ..models.skeleton_generator import SkeletonGenerator
 
     fields = {f.name: getattr(model.config, f.name) for f in dataclasses.fields(model.config)}
-    fields.update(fusion="ca4", spatial=False, coverage=False, sketch_read=False, sketch_guidance=True)
+    fields.update(fusion="ca4", spatial=False, sketch_read=False)
     del fields["backbone"]
     return SkeletonGenerator.from_backbone(model.backbone, **fields).eval()

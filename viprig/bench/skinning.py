@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable
 
@@ -96,19 +95,10 @@ def edit_locality(predict: Callable[[Case, object], np.ndarray], cases: list[Cas
     return agg
 
 
-def with_level_match(model, on: bool = True):
-    """The same `SkinningPredictor` weights with level matching (`viprig.models.level_match`) on or off."""
+def fresh_adapters(model):
+    """``model``'s frozen backbone with fresh (identity) adapters: with level matching, nothing learned."""
     from ..models.skinning_predictor import SkinningPredictor
 
-    out = SkinningPredictor(dataclasses.replace(model.config, level_match=on)).eval()
-    out.load_state_dict(model.state_dict())
-    return out
-
-
-def backbone_with_level_match(model):
-    """``model``'s frozen backbone followed by level matching, nothing learned (fresh adapters are the identity)."""
-    from ..models.skinning_predictor import SkinningPredictor
-
-    out = SkinningPredictor(dataclasses.replace(model.config, level_match=True)).eval()
+    out = SkinningPredictor(model.config).eval()
     out.backbone.load_state_dict(model.backbone.state_dict())
     return out

@@ -107,7 +107,7 @@ def run_speed(args) -> None:
         drawing = skeleton_prompt(mesh, rig, view)
         t = _median_time(lambda: rigger.generate_skeleton(mesh, drawing, view), 2)
         drawn = rigger.generate_skeleton(mesh, drawing, view)
-        how = "sketch-guided" if gen.config.sketch_guidance else "unguided"
+        how = "sketch-guided" if rigger.config.sketch_guidance else "unguided"
         rows.append([f"skeleton from a drawing, end to end ({drawn.num_joints} joints, {how})", t, ""])
     # ---- stage 2 on a 20k-vertex mesh with 60 joints
     sphere = prepare_mesh(trimesh.creation.icosphere(subdivisions=5))  # 10,242 vertices
@@ -230,7 +230,9 @@ def _throughputs() -> list[list]:
 
 def _adapter_cost(gen) -> list[list]:
     """Adapter cost with the resampler's K tokens vs injecting all dense E_vis tokens."""
-    adapter = next((m for m in gen.modules() if m.__class__.__name__ == "GatedAdapter"), None)
+    from ..models.adapters import GatedAdapter
+
+    adapter = next((m for m in gen.modules() if isinstance(m, GatedAdapter)), None)
     if adapter is None:
         return []
     dim = gen.config.backbone.dim

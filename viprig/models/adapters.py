@@ -1,29 +1,12 @@
-"""Visual-prompt conditioning: the Perceiver Resampler and the zero-initialized gated adapter (paper §3).
+"""Visual-prompt conditioning (paper §3): the Perceiver Resampler and the zero-initialized gated adapter.
 
-Both follow Flamingo: resampler queries attend to ``cat(media, latents)``; adapters add
+Both follow Flamingo: resampler queries attend to ``cat(media, latents)``; a `GatedAdapter` adds
 ``tanh(α)·CrossAttn`` then ``tanh(β)·FFN`` with α = β = 0, so fresh adapters are the identity.
 
-**Spatial correspondence (deviation from the paper, ``spatial=True``; issue #6).** The paper's adapters
-read K global tokens and have no way to know which image region belongs to the point or joint that
-queries them, so a local repaint changes everything a little and nothing much. With ``spatial=True``:
-
-- the media (patch) tokens get a 2-D Fourier encoding of their image position added before the
-  resampler (`prompt_grid` gives the positions; a CLS token gets none);
-- each resampler query owns a learnable image position (initialized on a √K×√K grid) and its attention
-  to the patch tokens gets the additive prior ``−‖p_query − p_patch‖² / (2σ²)`` (σ learnable), so the
-  resampled tokens summarize regions and carry their position;
-- an adapter query (a point or a joint) gets the Fourier encoding of its own position in the prompt
-  view, ``(u, v, visible)``, added to its normalized state, and, when visible, the prior
-  ``−‖p_query − p_token‖² / (2τ_h²)`` towards the tokens near it (τ_h learnable per head, from local to
-  nearly global).
-
-The structure (resampler → K tokens → four tanh-gated cross-attention adapters, gates at zero) is
-unchanged, and fresh adapters still return their input exactly.
-
-**Image read (``ImageRead``; stage 1's ``sketch_read``).** K resampled tokens of a frozen encoder blur a thin
-stroke over a patch. An image read samples the prompt itself on a small grid around each query's
-position and embeds those pixels; an adapter built with ``local=True`` adds the embedding to its query
-and, through its own projection, to its (gated) output, so each query sees the strokes right around it.
+Around that block sit our two deviations (why and what was measured: docs/DEVIATIONS.md):
+*spatial* queries (`SpatialQuery`, `SpatialAdapter`; a spatial resampler), so a point or joint attends to
+the prompt near its own place in the view, and an *image read* (`ImageRead`), the prompt's pixels around
+each query, for strokes thinner than a patch token. Both stay under the adapter's zero gate.
 """
 
 from __future__ import annotations
@@ -213,79 +196,75 @@ class ImageRead(nn.Module):
 
 
 class GatedAdapter(nn.Module):
-    """``H + tanh(α)·CrossAttn(H, Z, Z)`` then ``+ tanh(β)·FFN(·)``, α = β = 0 at init.
+    """The paper's block: ``H + tanh(α)·CrossAttn(LN(H), Z, Z)`` then ``+ tanh(β)·FFN(·)``, α = β = 0 at init.
 
-    With ``spatial=True`` the query also carries its position in the prompt view (module docstring).
-
-    With ``coverage=True`` the caller may pass ``cover`` (B, N, K) in [0, 1]: how much of each prompt token
-    the query's sequence has already covered (the skeleton generator: joints drawn there are already
-    generated). It adds ``λ_h · cover`` to the attention logits of head h, and the attention-weighted
-    coverage of what the head read, ``Σ_k a_k cover_k``, times a learned vector ``e_h`` to its output,
-    so a head can look away from what is done and report whether what it sees is done (λ = e = 0 at init).
-
-    With ``local=True`` the caller may pass ``local`` (B, N, dim), an `ImageRead` of the prompt around each
-    query: it is added to the query and, projected, to the attention output (both under the α gate).
+    Args:
+        dim: width of the hidden states; context_dim: width of the prompt tokens (default ``dim``);
+        heads: attention heads; ff_mult: feed-forward expansion.
     """
 
-    def __init__(
-        self, *, dim: int, context_dim: int | None = None, heads: int = 4, ff_mult: int = 2, spatial: bool = False,
-        pos_freqs: int = 4, pos_dim: int = POS_DIM, coverage: bool = False, local: bool = False,
-    ) -> None:  # fmt: skip
+    def __init__(self, *, dim: int, context_dim: int | None = None, heads: int = 4, ff_mult: int = 2) -> None:
         super().__init__()
         self.norm = nn.LayerNorm(dim)
         self.attn = Attention(dim=dim, heads=heads, context_dim=context_dim)
         self.ff = FeedForward(dim=dim, mult=ff_mult)
         self.alpha = nn.Parameter(torch.zeros(1))
         self.beta = nn.Parameter(torch.zeros(1))
-        self.spatial = SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs, pos_dim=pos_dim) if spatial else None
-        self.coverage = coverage
-        if coverage:
-            self.cover_logit = nn.Parameter(torch.zeros(heads))  # λ_h
-            self.cover_value = nn.Parameter(torch.zeros(heads, dim // heads))  # e_h
+
+    def forward(
+        self, h: torch.Tensor, z: torch.Tensor, *, kv: tuple[torch.Tensor, torch.Tensor] | None = None
+    ) -> torch.Tensor:
+        """h (B, N, dim) hidden states, z (B, K, context_dim) prompt tokens → (B, N, dim).
+
+        ``kv`` is ``self.attn.context_kv(z)`` when the caller reuses it over many calls (token-by-token decoding).
+        """
+        return self.gated(h, self.attn(self.norm(h), z, kv=kv))
+
+    def gated(self, h: torch.Tensor, read: torch.Tensor) -> torch.Tensor:
+        """The two gated residuals around what the cross-attention ``read`` (B, N, dim) returned."""
+        h = h + self.alpha.tanh() * read
+        return h + self.beta.tanh() * self.ff(h)
+
+
+class SpatialAdapter(GatedAdapter):
+    """A `GatedAdapter` whose query knows where it is in the prompt view (deviation; module docstring).
+
+    The normalized query gets the Fourier encoding of its ``(u, v, visible)`` and a per-head locality prior
+    towards the tokens near it (`SpatialQuery`). With ``local=True`` the caller may also pass ``local``
+    (B, N, dim), an `ImageRead` of the prompt around each query: it is added to the query and, projected, to
+    the attention's output. Everything stays under the α gate, so a fresh adapter is still the identity.
+
+    Args:
+        dim, context_dim, heads, ff_mult: as `GatedAdapter`; pos_freqs: Fourier octaves of the positions;
+        pos_dim: columns of a position row (`POS_DIM`, or `PIXEL_POS_DIM` with the colour under the point);
+        local: build the projection of an image read.
+    """
+
+    def __init__(
+        self, *, dim: int, context_dim: int | None = None, heads: int = 4, ff_mult: int = 2, pos_freqs: int = 4,
+        pos_dim: int = POS_DIM, local: bool = False,
+    ) -> None:  # fmt: skip
+        super().__init__(dim=dim, context_dim=context_dim, heads=heads, ff_mult=ff_mult)
+        self.spatial = SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs, pos_dim=pos_dim)
         self.local_out = nn.Linear(dim, dim) if local else None
 
     def forward(
         self,
         h: torch.Tensor,
         z: torch.Tensor,
+        *,
+        kv: tuple[torch.Tensor, torch.Tensor] | None = None,
         pos: torch.Tensor | None = None,
         token_pos: torch.Tensor | None = None,
-        kv: tuple[torch.Tensor, torch.Tensor] | None = None,
-        cover: torch.Tensor | None = None,
         local: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """h (B, N, dim) hidden states, z (B, K, context_dim) prompt tokens → (B, N, dim).
-
-        ``pos`` (B, N, 3) ``(u, v, visible)`` of the queries and ``token_pos`` (K, 2) of the tokens are used
-        by a spatial adapter when both are given (otherwise it attends by content alone). ``kv`` is
-        ``self.attn.context_kv(z)`` when the caller reuses it over many calls (token-by-token decoding).
-        ``cover`` (B, N, K) is read by a ``coverage`` adapter, ``local`` (B, N, dim) by a ``local`` one (class
-        docstring).
-        """
-        q, bias = self.norm(h), None
-        if self.spatial is not None:
-            q, bias = self.spatial.query(q, pos, token_pos)
+        """As `GatedAdapter.forward`, plus ``pos`` (B, N, pos_dim) of the queries, ``token_pos`` (K, 2) of the
+        tokens (without both it attends by content alone) and ``local`` (B, N, dim) for a ``local`` adapter."""
+        q, bias = self.spatial.query(self.norm(h), pos, token_pos)
         reads = local is not None and self.local_out is not None
         if reads:
             q = q + local
-        if cover is not None and self.coverage:
-            att = self._covered_attention(q, z, bias, kv, cover)
-        else:
-            att = self.attn(q, z, bias=bias, kv=kv)
+        att = self.attn(q, z, bias=bias, kv=kv)
         if reads:
             att = att + self.local_out(local)
-        h = h + self.alpha.tanh() * att
-        return h + self.beta.tanh() * self.ff(h)
-
-    def _covered_attention(self, q, z, bias, kv, cover: torch.Tensor) -> torch.Tensor:
-        a = self.attn
-        B, N, D = q.shape
-        qh = a.to_q(q).view(B, N, a.heads, -1).transpose(1, 2)  # (B, H, N, d)
-        k, v = kv if kv is not None else a.context_kv(z)  # (B, H, K, d)
-        c = cover[:, None].to(q.dtype)  # (B, 1, N, K)
-        logits = qh @ k.transpose(-1, -2) * qh.shape[-1] ** -0.5 + self.cover_logit[:, None, None] * c
-        if bias is not None:
-            logits = logits + bias
-        w = logits.softmax(-1)  # (B, H, N, K)
-        out = w @ v + (w * c).sum(-1, keepdim=True) * self.cover_value[:, None, :]  # (B, H, N, d)
-        return a.to_out(out.transpose(1, 2).reshape(B, N, D))
+        return self.gated(h, att)

@@ -17,6 +17,7 @@ import torch
 from ..errors import RigError
 from ..skeleton import MAX_JOINTS
 from ..tokenizer import AnchorTracker, SkeletonTokenizer
+from .decode_options import DecodeOptions
 from .sketch_guidance import SketchGuide
 
 MAX_BONE_TOKENS = 7  # BRANCH + 3 parent bins + 3 joint bins
@@ -28,14 +29,8 @@ def decode_tokens(
     model,
     shape_latents: torch.Tensor,
     prompt_tokens: torch.Tensor | None = None,
+    options: DecodeOptions | None = None,
     *,
-    greedy: bool = True,
-    temperature: float = 1.0,
-    top_k: int = 0,
-    top_p: float = 1.0,
-    seed: int = 0,
-    max_joints: int | None = None,
-    use_cache: bool = True,
     project: Projector | None = None,
     prompt_image: torch.Tensor | None = None,
     guide: SketchGuide | None = None,
@@ -45,6 +40,9 @@ def decode_tokens(
     See `SkeletonGenerator.generate` for the arguments; raises `RigError` for bad ones or when decoding
     cannot close the tree.
     """
+    options = options if options is not None else DecodeOptions()
+    greedy, temperature, top_k, top_p = options.greedy, options.temperature, options.top_k, options.top_p
+    max_joints, use_cache = options.max_joints, options.use_cache
     if shape_latents.ndim == 2:
         shape_latents = shape_latents[None]
     if prompt_tokens is not None and prompt_tokens.ndim == 2:
@@ -60,7 +58,7 @@ def decode_tokens(
     grammar = SkeletonTokenizer(max_joints).grammar()
     if b.vocab_size != len(grammar.mask()):
         raise RigError(f"The backbone's vocabulary ({b.vocab_size}) is not the tokenizer's ({len(grammar.mask())}).")
-    gen = torch.Generator().manual_seed(int(seed))  # CPU: the same seed gives the same skeleton anywhere
+    gen = torch.Generator().manual_seed(int(options.seed))  # CPU: the same seed gives the same skeleton anywhere
     spatial = model.config.spatial and prompt_tokens is not None and len(model.adapters) > 0
     if spatial and project is None:
         raise RigError("A spatial skeleton generator needs the prompt view's projection (project=...).")
@@ -75,7 +73,7 @@ def decode_tokens(
         anchors.append(torch.from_numpy(row))
         return torch.stack(anchors[-1:] if use_cache else anchors)[None]  # (1, n, 3)
 
-    z = None if prompt_tokens is None else model.encode_prompt(prompt_tokens, shape_latents)
+    z = None if prompt_tokens is None else model.encode_prompt(prompt_tokens)
     prefix = model._prefix(shape_latents, z)
     P = prefix.shape[1]
     hook = model._hook(z, cached=use_cache, image=None if image is None else image.to(prefix))
@@ -84,11 +82,8 @@ def decode_tokens(
     grammar.step(b.bos_id)
     if guide is not None:
         guide.step(b.bos_id)
-    cover_state = None
     if spatial:
-        pos = model._positions(P, add_anchor(b.bos_id).to(prefix))
-        cover, cover_state = model._coverage(pos)
-        hook.at(pos, cover)
+        hook.at(model._positions(P, add_anchor(b.bos_id).to(prefix)))
     x = torch.cat([prefix, model.backbone.embed_tokens(torch.tensor([tokens], device=prefix.device))], dim=1)
     h = model.backbone.run(x, caches=caches, hook=hook)[0, -1]  # (D,)
     seen: dict[tuple[int, int], list[int]] = {}  # (x, y) bins of complete joints → their z bins
@@ -122,9 +117,7 @@ def decode_tokens(
             raise RigError(f"Skeleton decoding ran past max_tokens={b.max_tokens} without closing the tree.")
         if spatial:
             pos = add_anchor(tok).to(prefix)
-            pos = pos if use_cache else model._positions(P, pos)
-            cover, cover_state = model._coverage(pos, cover_state if use_cache else None)
-            hook.at(pos, cover)
+            hook.at(pos if use_cache else model._positions(P, pos))
         if use_cache:
             x = model.backbone.embed_tokens(torch.tensor([[tok]], device=prefix.device), len(tokens) - 1)
             h = model.backbone.run(x, caches=caches, hook=hook)[0, -1]

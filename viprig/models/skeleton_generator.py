@@ -8,36 +8,20 @@ The skeletal prompt's dense visual tokens ``E_vis(I_skel)`` are compressed by th
 - ``ca2`` / ``ca4``: after every 2nd / 4th layer;
 - ``prefix``: no adapters; ``Z`` is placed after the shape prefix, and only the resampler trains.
 
-**Spatial anchors (deviation from the paper, ``spatial=True``; issue #5).** The sketch is a drawing in one
-view, and the paper's adapters read K global tokens with no way to know which stroke continues the
-joint being grown. With ``spatial`` the resampler and adapters are the spatial ones of
-`viprig.models.adapters`, and each token's adapter query carries the ``(u, v, visible)`` of its
-*anchor* (`viprig.tokenizer.AnchorTracker`: the last complete joint, i.e. the parent of the joint being
-emitted) in the prompt view, so it can attend to the strokes around it. Training takes the anchors of the
-ground-truth sequence; decoding projects its own anchors with the ``project`` callable. Fresh adapters
-are still the identity.
+Two deviations ship (why, and what they measured: docs/DEVIATIONS.md). ``spatial``: each token's adapter
+query carries the ``(u, v, visible)`` of its *anchor* (`viprig.tokenizer.AnchorTracker`, the parent of the
+joint being emitted) in the prompt view, so it can attend to the strokes around it; training takes the
+ground truth's anchors, decoding projects its own. ``sketch_read`` (with ``spatial``): every adapter also
+gets an `ImageRead` of the prompt image around the anchor.
 
-**Coverage (``coverage=True``, with ``spatial``).** An AR model that cannot tell which strokes it has
-already turned into joints keeps adding joints (the backbone alone runs to the joint cap on most
-meshes). With ``coverage`` each resampled token k gets, at every step, ``cover_k = max_j
-exp(−‖p_k − uv_j‖² / 2σ²)`` over the anchors so far (σ learnable), and the adapters read it
-(`GatedAdapter`, ``coverage``): the coverage mechanism of neural machine translation, over the sketch.
-
-**Sketch read (``sketch_read=True``, with ``spatial``).** The resampled tokens of a frozen encoder blur a
-one-pixel stroke over a patch, and the sketch lift (`viprig.sketch`), which reads the strokes themselves,
-follows the drawn variant far better. With ``sketch_read`` every adapter also gets an `ImageRead` of the
-prompt image around the token's anchor: the strokes leaving the joint being grown, and whether any
-continue. The generator then takes the prompt image itself next to its tokens (``prompt_image``).
-
-With ``prompt_tokens=None`` the generator is exactly the backbone (the paper's UniRig row and the
-app's "auto rig"). Decoding is grammar-constrained (`viprig.tokenizer.GrammarState`), seeded through
-a private `torch.Generator`, and uses one KV cache per layer; a cache-free path exists for checks.
+With ``prompt_tokens=None`` the generator is exactly the backbone (the paper's UniRig row and the app's
+"auto rig"); fresh adapters are the identity too. Decoding lives in `viprig.models.skeleton_decoding`.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import torch
 from torch import nn
@@ -45,7 +29,8 @@ from torch import nn
 from ..errors import RigError
 from ..skeleton import MAX_JOINTS, Skeleton
 from ..tokenizer import SkeletonTokenizer
-from .adapters import GatedAdapter, ImageRead, PerceiverResampler, sq_dist
+from .adapters import GatedAdapter, ImageRead, PerceiverResampler, SpatialAdapter
+from .decode_options import DecodeOptions
 from .skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig, next_token_loss
 from .skeleton_decoding import Projector, decode_tokens
 from .sketch_guidance import SketchGuide
@@ -55,30 +40,22 @@ FUSIONS = ("full", "ca2", "ca4", "prefix")
 
 @dataclass
 class SkeletonGeneratorConfig:
-    """Backbone plus the prompt-conditioning parts that train in the adapter stage.
+    """Backbone plus the prompt-conditioning parts that train in the adapter stage (architecture only).
 
     Attributes:
         backbone: the frozen backbone's config.
-        fusion: how ``Z_skel`` enters the backbone, one of ``FUSIONS``.
+        fusion: how ``Z_skel`` enters the backbone, one of ``FUSIONS`` (the paper's ablation).
         media_dim: width C of the visual encoder's tokens.
         num_queries: K, resampler output tokens.
         resampler_depth: resampler layers.
         resampler_heads: resampler attention heads.
         adapter_heads: adapter cross-attention heads.
         adapter_ff_mult: adapter feed-forward expansion.
-        resample_shape: also give the resampler the shape latents (projected to ``media_dim``) as keys
-            and values next to the visual tokens; off by default, as in the paper, where
-            ``Z = R_skel(E_vis(I))``.
         spatial: spatial resampler and adapters, with anchor positions on the token queries (module
-            docstring); False is the paper's global version (and what configs written before it load as).
+            docstring); False is the paper's global version.
         pos_freqs: Fourier octaves of the position encodings (spatial only).
-        coverage: the adapters also read how much of each prompt token the joints so far cover (module
-            docstring; spatial only).
-        sketch_read: the adapters also read the prompt image around each token's anchor (module docstring;
-            spatial only): ``read_size`` samples per side at each half-width of ``read_radii`` (image frame).
-        sketch_guidance: with a prompt, decode under `viprig.models.sketch_guidance` (the drawn joints
-            and bones as a product of experts with the logits; nothing learned); ``guide_sigma_uv`` /
-            ``guide_sigma_depth`` (bins) and ``guide_eps`` are its spreads and floor.
+        sketch_read: the adapters also read the prompt image around each token's anchor (spatial only):
+            ``read_size`` samples per side at each half-width of ``read_radii`` (image frame).
     """
 
     backbone: SkeletonBackboneConfig = field(default_factory=SkeletonBackboneConfig)
@@ -89,17 +66,18 @@ class SkeletonGeneratorConfig:
     resampler_heads: int = 4
     adapter_heads: int = 4
     adapter_ff_mult: int = 2
-    resample_shape: bool = False
     spatial: bool = False
     pos_freqs: int = 4
-    coverage: bool = False
     sketch_read: bool = False
     read_size: int = 9
     read_radii: tuple[float, ...] = (0.08, 0.3)
-    sketch_guidance: bool = False
-    guide_sigma_uv: float = 0.5
-    guide_sigma_depth: float = 1.0
-    guide_eps: float = 1e-5
+
+    # Written by earlier versions: decoding options now in `viprig.pipeline.PipelineConfig`, and variants
+    # measured and not shipped (docs/DEVIATIONS.md); loading drops them, or refuses a variant that was on.
+    RETIRED: ClassVar[dict[str, object]] = {
+        "sketch_guidance": None, "guide_sigma_uv": None, "guide_sigma_depth": None, "guide_eps": None,
+        "resample_shape": False, "coverage": False,
+    }  # fmt: skip
 
 
 def adapter_layers(fusion: str, depth: int) -> list[int]:
@@ -124,8 +102,6 @@ class SkeletonGenerator(nn.Module):
         super().__init__()
         self.config = config
         c, b = config, config.backbone
-        if c.coverage and not c.spatial:
-            raise RigError("coverage needs spatial=True: it is measured between anchors and token positions")
         if c.sketch_read and not c.spatial:
             raise RigError("sketch_read needs spatial=True: it reads the sketch around each token's anchor")
         self.backbone = SkeletonBackbone(b)
@@ -138,23 +114,15 @@ class SkeletonGenerator(nn.Module):
             spatial=c.spatial,
             pos_freqs=c.pos_freqs,
         )
-        self.shape_to_media = nn.Linear(b.shape.dim, c.media_dim) if c.resample_shape else None
-        self.log_cover_sigma = nn.Parameter(torch.tensor(math.log(0.1))) if c.coverage else None
         self.image_read = (
             ImageRead(dim=b.dim, size=c.read_size, radii=tuple(c.read_radii), hidden=b.dim) if c.sketch_read else None
         )
+        block = {"dim": b.dim, "context_dim": b.dim, "heads": c.adapter_heads, "ff_mult": c.adapter_ff_mult}
         self.adapters = nn.ModuleDict(
             {
-                str(i): GatedAdapter(
-                    dim=b.dim,
-                    context_dim=b.dim,
-                    heads=c.adapter_heads,
-                    ff_mult=c.adapter_ff_mult,
-                    spatial=c.spatial,
-                    pos_freqs=c.pos_freqs,
-                    coverage=c.coverage,
-                    local=c.sketch_read,
-                )  # fmt: skip
+                str(i): SpatialAdapter(**block, pos_freqs=c.pos_freqs, local=c.sketch_read)
+                if c.spatial
+                else GatedAdapter(**block)
                 for i in adapter_layers(c.fusion, b.depth)
             }
         )
@@ -182,27 +150,13 @@ class SkeletonGenerator(nn.Module):
         return self
 
     def trainable_parameters(self) -> list[nn.Parameter]:
-        """The parameters of the adapter stage: resampler, adapters (and the shape projection)."""
-        mods = [self.resampler, self.adapters] + [m for m in (self.shape_to_media, self.image_read) if m is not None]
-        extra = [self.log_cover_sigma] if self.log_cover_sigma is not None else []
-        return [p for m in mods for p in m.parameters()] + extra
+        """The parameters of the adapter stage: resampler, adapters (and the image read)."""
+        mods = [self.resampler, self.adapters] + ([self.image_read] if self.image_read is not None else [])
+        return [p for m in mods for p in m.parameters()]
 
-    def encode_prompt(self, prompt_tokens: torch.Tensor, shape_latents: torch.Tensor | None = None) -> torch.Tensor:
-        """``Z_skel = R_skel(E_vis(I))``.
-
-        Args:
-            prompt_tokens: (B, M, media_dim) visual tokens of the skeletal prompt.
-            shape_latents: (B, L, Ds), used only with ``resample_shape``.
-
-        Returns:
-            (B, K, D) conditioning tokens.
-        """
-        media = prompt_tokens
-        if self.shape_to_media is not None:
-            if shape_latents is None:
-                raise ValueError("resample_shape needs the shape latents")
-            media = torch.cat([media, self.shape_to_media(shape_latents)], dim=1)  # (B, M + L, C)
-        return self.resampler(media)
+    def encode_prompt(self, prompt_tokens: torch.Tensor) -> torch.Tensor:
+        """``Z_skel = R_skel(E_vis(I))``: (B, M, media_dim) visual tokens of the skeletal prompt → (B, K, D)."""
+        return self.resampler(prompt_tokens)
 
     def _prefix(self, shape_latents: torch.Tensor, z: torch.Tensor | None) -> torch.Tensor:
         prefix = self.backbone.embed_prefix(shape_latents)  # (B, L, D)
@@ -223,25 +177,8 @@ class SkeletonGenerator(nn.Module):
         if z is None or len(self.adapters) == 0:
             return None
         hook = _AdapterHook(self, z, image, cached)
-        hook.at(pos, None if pos is None else self._coverage(pos)[0])
+        hook.at(pos)
         return hook
-
-    def _coverage(
-        self, pos: torch.Tensor, state: torch.Tensor | None = None
-    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        """Coverage of the resampled tokens after each row of ``pos`` (B, N, 3), continuing from ``state`` (B, K).
-
-        Returns:
-            ``cover`` (B, N, K) and the new state (B, K), or ``(None, None)`` without ``coverage``.
-        """
-        if self.log_cover_sigma is None:
-            return None, None
-        d2 = sq_dist(pos[..., :2], self.resampler.token_positions())  # (B, N, K)
-        kern = torch.exp(-d2 / (2 * self.log_cover_sigma.exp() ** 2))
-        cover = (kern * pos[..., 2:3]).cummax(dim=1).values  # (B, N, K): visible anchors only
-        if state is not None:
-            cover = torch.maximum(cover, state[:, None])
-        return cover, cover[:, -1]
 
     def _positions(self, prefix_len: int, anchor_pos: torch.Tensor | None) -> torch.Tensor | None:
         """(B, P + T, 3) query positions: none (zeros) on the prefix, the anchors' on the tokens."""
@@ -273,7 +210,7 @@ class SkeletonGenerator(nn.Module):
         Returns:
             (B, T, V) logits; position t predicts token t + 1.
         """
-        z = None if prompt_tokens is None else self.encode_prompt(prompt_tokens, shape_latents)
+        z = None if prompt_tokens is None else self.encode_prompt(prompt_tokens)
         prefix = self._prefix(shape_latents, z)
         x = torch.cat([prefix, self.backbone.embed_tokens(tokens)], dim=1)  # (B, P + T, D)
         h = self.backbone.run(x, hook=self._hook(z, self._positions(prefix.shape[1], anchor_pos), image=prompt_image))
@@ -298,26 +235,31 @@ class SkeletonGenerator(nn.Module):
     # ------------------------------------------------------------------------------------- decoding
 
     def generate_tokens(
-        self, shape_latents: torch.Tensor, prompt_tokens: torch.Tensor | None = None, **decode
+        self,
+        shape_latents: torch.Tensor,
+        prompt_tokens: torch.Tensor | None = None,
+        options: DecodeOptions | None = None,
+        *,
+        project: Projector | None = None,
+        prompt_image: torch.Tensor | None = None,
+        guide: SketchGuide | None = None,
+        **overrides,
     ) -> list[int]:
         """Decode one token sequence ``[BOS, …, EOS]``; see `generate` for the arguments."""
-        return decode_tokens(self, shape_latents, prompt_tokens, **decode)
+        opts = DecodeOptions.of(options, **overrides)
+        return decode_tokens(self, shape_latents, prompt_tokens, opts, project=project, prompt_image=prompt_image,
+                             guide=guide)  # fmt: skip
 
     def generate(
         self,
         shape_latents: torch.Tensor,
         prompt_tokens: torch.Tensor | None = None,
+        options: DecodeOptions | None = None,
         *,
-        greedy: bool = True,
-        temperature: float = 1.0,
-        top_k: int = 0,
-        top_p: float = 1.0,
-        seed: int = 0,
-        max_joints: int | None = None,
-        use_cache: bool = True,
         project: Projector | None = None,
         prompt_image: torch.Tensor | None = None,
         guide: SketchGuide | None = None,
+        **overrides,
     ) -> Skeleton:
         """Generate a skeleton in the [-1, 1] frame.
 
@@ -325,18 +267,13 @@ class SkeletonGenerator(nn.Module):
             shape_latents: (1, L, Ds) or (L, Ds) shape latents of the mesh.
             prompt_tokens: (1, M, media_dim) E_vis tokens of the skeletal prompt; None runs the
                 backbone alone (adapters off).
-            greedy: take the most likely allowed token; otherwise sample.
-            temperature: softmax temperature when sampling.
-            top_k: keep the k most likely allowed tokens when sampling (0: all).
-            top_p: nucleus mass kept when sampling (1: all).
-            seed: seeds a private CPU `torch.Generator`; the same seed gives the same skeleton.
-            max_joints: joint budget; at the budget the tree is closed with EOS.
-            use_cache: KV-cache decoding (default); False recomputes the full sequence every step.
+            options: greedy or sampled, seed, joint budget, KV cache (`DecodeOptions`); ``**overrides``
+                replace single fields (``seed=3``, ``max_joints=12``, …).
             project: ``(N, 3) points -> (N, 3) (u, v, visible)`` in the prompt's view (for instance
                 `viprig.prompts.positions.view_positions` bound to the view); required by a ``spatial``
                 model with a prompt.
             prompt_image: (1, 3, H, W) or (3, H, W) prompt image in [0, 1]; required by a ``sketch_read``
-                model with a prompt.
+                model with a prompt (other models ignore it).
             guide: a fresh `viprig.models.sketch_guidance.SketchGuide` of the drawn joints, whose
                 log-potentials are added to the logits at every step (sketch-guided decoding); works with
                 or without ``prompt_tokens``.
@@ -347,21 +284,11 @@ class SkeletonGenerator(nn.Module):
         Raises:
             RigError: for bad arguments, or when decoding cannot close the tree.
         """
+        opts = DecodeOptions.of(options, **overrides)
         tokens = self.generate_tokens(
-            shape_latents,
-            prompt_tokens,
-            greedy=greedy,
-            temperature=temperature,
-            top_k=top_k,
-            top_p=top_p,
-            seed=seed,
-            max_joints=max_joints,
-            use_cache=use_cache,
-            project=project,
-            prompt_image=prompt_image,
-            guide=guide,
+            shape_latents, prompt_tokens, opts, project=project, prompt_image=prompt_image, guide=guide
         )
-        return SkeletonTokenizer(max_joints or MAX_JOINTS).decode(tokens)
+        return SkeletonTokenizer(opts.max_joints or MAX_JOINTS).decode(tokens)
 
 
 class _AdapterHook:
@@ -371,18 +298,21 @@ class _AdapterHook:
         self.gen, self.z, self.image = gen, z, image
         self.token_pos = gen.resampler.token_positions()
         self.kv = {key: ad.attn.context_kv(z) for key, ad in gen.adapters.items()} if cached else {}
-        self.pos = self.cover = self.local = None
+        self.spatial = gen.config.spatial
+        self.pos = self.local = None
         read = gen.image_read
         self.pyramid = None if read is None or image is None else read.pyramid(image)
 
-    def at(self, pos: torch.Tensor | None, cover: torch.Tensor | None = None) -> None:
-        """Set the rows' positions (B, N, 3) and coverage (B, N, K), and read the sketch around them."""
-        self.pos, self.cover = pos, cover
+    def at(self, pos: torch.Tensor | None) -> None:
+        """Set the rows' positions (B, N, 3), and read the sketch around them."""
+        self.pos = pos
         self.local = None if self.pyramid is None or pos is None else self.gen.image_read(self.image, pos, self.pyramid)
 
     def __call__(self, i: int, h: torch.Tensor) -> torch.Tensor:
         key = str(i)
         if key not in self.gen.adapters:
             return h
-        ad = self.gen.adapters[key]
-        return ad(h, self.z, self.pos, self.token_pos, kv=self.kv.get(key), cover=self.cover, local=self.local)
+        ad, kv = self.gen.adapters[key], self.kv.get(key)
+        if not self.spatial:
+            return ad(h, self.z, kv=kv)
+        return ad(h, self.z, kv=kv, pos=self.pos, token_pos=self.token_pos, local=self.local)

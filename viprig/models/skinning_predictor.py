@@ -9,51 +9,27 @@ is exactly the backbone's; fresh adapters (zero gates) give the same output as w
 
 `E_vis` is not part of this module: it takes the visual tokens ``E_vis(I_skin)`` (B, M, vis_dim).
 
-**Deviation from the paper (``spatial=True``, issue #6).** The prompt is a painting over one view, and
-the paper's adapters have no way to tell which part of it belongs to the point or joint that reads it.
-With ``spatial`` the resampler keeps track of image positions, and every adapter query (and the explicit
-γ head) gets its own position in the prompt view, ``(u, v, visible)`` from
-`viprig.prompts.positions.prompt_positions` (points:
-vertex projections, visible when the vertex is a corner of a face seen in some pixel; joints: their
-projections with the interior depth rule of `View.project`); see `viprig.models.adapters`. The adapters
-are still zero-gated (identity at init) and still the only trainable part besides ``R_skin``. Configs
-written before this field existed load with ``spatial=False``, the paper's global version.
-
-**Pixel read (a further deviation, ``pixel_read=True`` with ``spatial``).** The frozen `E_vis` spreads a
-local repaint over every patch token (about a third of the in-patch change reaches the others), so a
-local edit cannot stay local through the tokens alone. With ``pixel_read`` each query's position row
-also carries the prompt's colour at its own pixel, ``(u, v, visible, r, g, b)``
-(`viprig.prompts.positions.with_pixels`; black for hidden points), embedded with its position. The
-painting at a point thus reaches that point directly, through the same zero-gated adapters.
-
-**Local γ (``local_gamma=True``, explicit + pixel read only).** The explicit γ head reads only the point's
-own position row, not the prompt tokens, and no resampler is built. A point's multiplier then depends on
-its backbone features and the paint under it and nothing else, so a repaint changes the weights of the
-points under it and leaves every other point exactly as it was (edit locality by construction; hidden
-points read no paint and keep one learned multiplier).
-
-**Map read (``map_read=True``, explicit with spatial).** How blended a point should be depends on more than
-its own colour: how far it sits from the edge of its band. With ``map_read`` the γ head also embeds the
-painted map around the point (`viprig.models.adapters.ImageRead`, a small two-scale grid), so the model
-takes the prompt image itself next to its tokens (``prompt_image``). A repaint then reaches the points
-within the read's radius of it, and no others.
-
-**Level matching (``level_match=True``, any variant).** After the network, each painted point whose weights
-are more or less blended than its painted level gets its own temperature that puts it in the level's band
-(`viprig.models.level_match`; hidden points take the level of the nearest visible one). It learns nothing
-and keeps every point's strongest joint; `predict_weights` applies it when given the painted levels.
+Two deviations ship (why, and what they measured: docs/DEVIATIONS.md). ``spatial``: the resampler keeps
+image positions and every adapter query (and the explicit γ head) gets its own ``(u, v, visible)`` in the
+prompt view (`viprig.prompts.positions.prompt_positions`). ``pixel_read`` (with ``spatial``): each position
+row also carries the prompt's colour at the point, so the paint at a point reaches it directly.
+`SkinningPredictor.prepare` makes those rows from a mesh, skeleton and painting. Level matching, which
+learns nothing, runs after the network in `predict_weights` when it is given the painted levels.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import torch
 from torch import nn
 
-from .adapters import PIXEL_POS_DIM, POS_DIM, GatedAdapter, ImageRead, PerceiverResampler, SpatialQuery
-from .layers import Attention, FourierEmbed
+from ..errors import RigError
+from ..prompts.positions import prompt_positions, with_pixels
+from .adapters import PIXEL_POS_DIM, POS_DIM, GatedAdapter, PerceiverResampler, SpatialAdapter, SpatialQuery
+from .layers import Attention
 from .level_match import LEVEL_BANDS, match_levels
 from .skinning_backbone import Injection, SkinningBackbone, SkinningBackboneConfig, joint_hops, joint_inputs
 
@@ -70,11 +46,11 @@ LOG_GAMMA_LIMIT = 3.0  # the explicit head can scale γ by e^±3 at most
 
 @dataclass
 class SkinningPredictorConfig:
-    """Backbone sizes plus the prompt path.
+    """Backbone sizes plus the prompt path (architecture only).
 
     Attributes:
         backbone: `SkinningBackboneConfig` (includes the shape encoder).
-        variant: one of ``full``, ``no_point``, ``no_joint``, ``explicit``.
+        variant: one of ``full``, ``no_point``, ``no_joint``, ``explicit`` (the paper's ablation).
         vis_dim: width of the `E_vis` tokens.
         prompt_dim: width of the resampled prompt tokens ``Z_skin``.
         num_queries: K, number of resampled tokens.
@@ -83,15 +59,9 @@ class SkinningPredictorConfig:
         adapter_ff_mult: FFN expansion inside each adapter.
         gamma_hidden: hidden width of the explicit variant's γ head.
         spatial: give the resampler and every adapter query image positions (module docstring); False
-            is the paper's version (and what configs without this field load as).
+            is the paper's version.
         pos_freqs: Fourier octaves of the position encodings (spatial only).
         pixel_read: position rows also carry the prompt's colour at the point (module docstring; spatial only).
-        local_gamma: the explicit γ head reads only each point's own position row, not the prompt tokens
-            (module docstring; explicit with pixel_read only).
-        map_read: the explicit γ head also reads the painted map around each point (module docstring;
-            explicit with spatial only): ``read_size`` samples per side at each half-width of ``read_radii``.
-        level_match: put each painted point's entropy in its level's band after the network (module docstring).
-        level_bands: the ``(low, high)`` normalized-entropy band of each level, rigid to flexible.
     """
 
     backbone: SkinningBackboneConfig = field(default_factory=SkinningBackboneConfig)
@@ -106,12 +76,13 @@ class SkinningPredictorConfig:
     spatial: bool = False
     pos_freqs: int = 4
     pixel_read: bool = False
-    local_gamma: bool = False
-    map_read: bool = False
-    read_size: int = 9
-    read_radii: tuple[float, ...] = (0.04, 0.12)
-    level_match: bool = False
-    level_bands: tuple[tuple[float, float], ...] = LEVEL_BANDS
+
+    # Written by earlier versions: level matching is now a pipeline option (`viprig.pipeline.PipelineConfig`),
+    # and local γ / map read were measured and not shipped (docs/DEVIATIONS.md).
+    RETIRED: ClassVar[dict[str, object]] = {
+        "level_match": None, "level_bands": None, "local_gamma": False, "map_read": False, "read_size": None,
+        "read_radii": None,
+    }  # fmt: skip
 
     @property
     def pos_dim(self) -> int:
@@ -123,45 +94,28 @@ class GammaHead(nn.Module):
     """Explicit variant: per-point multiplier of γ from point features and the prompt tokens.
 
     ``mult = exp(clamp(MLP([h, CrossAttn(h, Z)]), ±3))`` with the last layer zero-initialized, so
-    the multiplier is exactly 1 at init. With ``local=True`` it is ``exp(clamp(MLP(h + embed(pos)), ±3))``:
-    no prompt tokens, only the point's own position row (and the colour under it).
+    the multiplier is exactly 1 at init.
     """
 
     def __init__(
         self, *, dim: int, prompt_dim: int, hidden: int, heads: int, spatial: bool = False, pos_freqs: int = 4,
-        pos_dim: int = POS_DIM, local: bool = False, read: ImageRead | None = None,
+        pos_dim: int = POS_DIM,
     ) -> None:  # fmt: skip
         super().__init__()
-        self.read = read
         self.norm = nn.LayerNorm(dim)
-        self.attn = None if local else Attention(dim=dim, heads=heads, context_dim=prompt_dim)
-        width = dim if local else 2 * dim
-        self.mlp = nn.Sequential(nn.Linear(width, hidden), nn.GELU(), nn.Linear(hidden, 1))
+        self.attn = Attention(dim=dim, heads=heads, context_dim=prompt_dim)
+        self.mlp = nn.Sequential(nn.Linear(2 * dim, hidden), nn.GELU(), nn.Linear(hidden, 1))
         nn.init.zeros_(self.mlp[-1].weight)
         nn.init.zeros_(self.mlp[-1].bias)
-        # a local head embeds its row directly: it has no attention for SpatialQuery's locality prior to shape
-        self.embed = FourierEmbed(in_dim=pos_dim, dim=dim, num_freqs=pos_freqs) if local else None
-        self.spatial = (
-            SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs, pos_dim=pos_dim) if spatial and not local else None
-        )
+        self.spatial = SpatialQuery(dim=dim, heads=heads, pos_freqs=pos_freqs, pos_dim=pos_dim) if spatial else None
 
     def forward(
-        self,
-        h: torch.Tensor,
-        z: torch.Tensor | None,
-        pos: torch.Tensor | None = None,
-        token_pos: torch.Tensor | None = None,
-        image: torch.Tensor | None = None,
-    ) -> torch.Tensor:  # (B, n, D), (B, K, P) or None, (B, n, pos_dim), (K, 2), (B, 3, H, W) -> (B, n)
+        self, h: torch.Tensor, z: torch.Tensor, pos: torch.Tensor | None = None, token_pos: torch.Tensor | None = None
+    ) -> torch.Tensor:  # (B, n, D), (B, K, P), (B, n, pos_dim), (K, 2) -> (B, n)
         hn, bias = self.norm(h), None
-        if self.read is not None and image is not None and pos is not None:
-            hn = hn + self.read(image, pos[..., :3])
-        if self.attn is None:
-            x = hn if pos is None else hn + self.embed(pos.to(hn.dtype))
-        else:
-            if self.spatial is not None:
-                hn, bias = self.spatial.query(hn, pos, token_pos)
-            x = torch.cat([hn, self.attn(hn, z, bias=bias)], dim=-1)
+        if self.spatial is not None:
+            hn, bias = self.spatial.query(hn, pos, token_pos)
+        x = torch.cat([hn, self.attn(hn, z, bias=bias)], dim=-1)
         return self.mlp(x).squeeze(-1).clamp(-LOG_GAMMA_LIMIT, LOG_GAMMA_LIMIT).exp()
 
 
@@ -179,40 +133,27 @@ class SkinningPredictor(nn.Module):
         super().__init__()
         cfg = config
         if cfg.variant not in VARIANTS:
-            raise ValueError(f"variant must be one of {VARIANTS}; got {cfg.variant!r}")
+            raise RigError(f"Unknown skinning variant {cfg.variant!r}; choose one of {VARIANTS}.")
         if cfg.pixel_read and not cfg.spatial:
-            raise ValueError("pixel_read needs spatial=True (the colour rides on the position rows)")
-        if cfg.local_gamma and not (cfg.variant == "explicit" and cfg.pixel_read):
-            raise ValueError("local_gamma needs variant='explicit' and pixel_read=True (it reads only the pixel)")
-        if cfg.map_read and not (cfg.variant == "explicit" and cfg.spatial):
-            raise ValueError("map_read needs variant='explicit' and spatial=True (the γ head reads at each point)")
+            raise RigError("pixel_read needs spatial=True (the colour rides on the position rows)")
         self.config = cfg
         d = cfg.backbone.dim
         self.backbone = SkinningBackbone(cfg.backbone)
-        self.resampler = None if cfg.local_gamma else PerceiverResampler(
+        self.resampler = PerceiverResampler(
             dim=cfg.prompt_dim, media_dim=cfg.vis_dim, num_queries=cfg.num_queries, depth=cfg.resampler_depth,
             heads=cfg.heads, spatial=cfg.spatial, pos_freqs=cfg.pos_freqs,
         )  # fmt: skip
-        where = {"spatial": cfg.spatial, "pos_freqs": cfg.pos_freqs, "pos_dim": cfg.pos_dim}  # the query positions
+        block = {"dim": d, "context_dim": cfg.prompt_dim, "heads": cfg.heads, "ff_mult": cfg.adapter_ff_mult}
+        where = {"pos_freqs": cfg.pos_freqs, "pos_dim": cfg.pos_dim}  # the query positions
         self.adapters = nn.ModuleDict(
             {
-                name: GatedAdapter(
-                    dim=d, context_dim=cfg.prompt_dim, heads=cfg.heads, ff_mult=cfg.adapter_ff_mult, **where
-                )
+                name: SpatialAdapter(**block, **where) if cfg.spatial else GatedAdapter(**block)
                 for name in _VARIANT_ADAPTERS[cfg.variant]
             }
         )
         self.gamma_head = (
             GammaHead(
-                dim=d,
-                prompt_dim=cfg.prompt_dim,
-                hidden=cfg.gamma_hidden,
-                heads=cfg.heads,
-                local=cfg.local_gamma,
-                read=ImageRead(dim=d, size=cfg.read_size, radii=tuple(cfg.read_radii), hidden=d)
-                if cfg.map_read
-                else None,
-                **where,
+                dim=d, prompt_dim=cfg.prompt_dim, hidden=cfg.gamma_hidden, heads=cfg.heads, spatial=cfg.spatial, **where
             )
             if cfg.variant == "explicit"
             else None
@@ -226,27 +167,43 @@ class SkinningPredictor(nn.Module):
     def trainable_parameters(self) -> list[nn.Parameter]:
         return [p for p in self.parameters() if p.requires_grad]
 
-    def injection(
-        self, prompt_tokens: torch.Tensor | None, prompt_image: torch.Tensor | None = None
-    ) -> Injection | None:
+    def injection(self, prompt_tokens: torch.Tensor | None) -> Injection | None:
         """Bind the resampled prompt to the adapters.
 
         Args:
             prompt_tokens: (B, M, vis_dim) `E_vis` tokens of the rigidity prompt, or None.
-            prompt_image: (B, 3, H, W) the prompt itself in [0, 1], read by a ``map_read`` model.
 
         Returns:
             An `Injection` for `SkinningBackbone.match`, or None (plain backbone) for no prompt.
         """
         if prompt_tokens is None:
             return None
-        z = zp = None  # a local γ head reads no tokens: the prompt reaches it through the position rows
-        if self.resampler is not None:
-            z = self.resampler(prompt_tokens)  # (B, K, prompt_dim)
-            zp = self.resampler.token_positions()  # (K, 2) or None
-        fns = {name: (lambda h, pos, a=a: a(h, z, pos, zp)) for name, a in self.adapters.items()}
-        gamma = None if self.gamma_head is None else (lambda h, pos: self.gamma_head(h, z, pos, zp, prompt_image))
+        z = self.resampler(prompt_tokens)  # (B, K, prompt_dim)
+        zp = self.resampler.token_positions()  # (K, 2) or None
+        if self.config.spatial:
+            fns = {n: (lambda h, pos, a=a: a(h, z, pos=pos, token_pos=zp)) for n, a in self.adapters.items()}
+        else:
+            fns = {n: (lambda h, pos, a=a: a(h, z)) for n, a in self.adapters.items()}
+        gamma = None if self.gamma_head is None else (lambda h, pos: self.gamma_head(h, z, pos, zp))
         return Injection(gamma=gamma, **fns)
+
+    def prepare(self, mesh, skeleton, paint, buffers) -> tuple[np.ndarray, np.ndarray] | None:
+        """The position rows this model reads for a painting: None, or ``(vertex rows, joint rows)``.
+
+        Args:
+            mesh: the trimesh; skeleton: a `viprig.Skeleton`;
+            paint: the `viprig.prompts.RigidityPaint` (its view and its image at ``view.size``);
+            buffers: the `viprig.render.RenderBuffers` of ``paint.view``.
+
+        Returns:
+            None for a model without ``spatial``; else (V, pos_dim) and (J, pos_dim) rows for `predict_weights`.
+        """
+        if not self.config.spatial:
+            return None
+        positions = prompt_positions(mesh, skeleton, paint.view, buffers)  # each point's place in the view
+        if self.config.pixel_read:
+            positions = tuple(with_pixels(p, paint.image) for p in positions)  # and the paint right there
+        return positions
 
     def match(
         self,
@@ -261,11 +218,10 @@ class SkinningPredictor(nn.Module):
         point_pos: torch.Tensor | None = None,
         ctx_pos: torch.Tensor | None = None,
         joint_pos: torch.Tensor | None = None,
-        prompt_image: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """From cached stream features (the adapter-training path); see `SkinningBackbone.match`."""
         return self.backbone.match(
-            f_p, f_j, mask, f_ctx=f_ctx, inject=self.injection(prompt_tokens, prompt_image), chunk=chunk, log=log,
+            f_p, f_j, mask, f_ctx=f_ctx, inject=self.injection(prompt_tokens), chunk=chunk, log=log,
             point_pos=point_pos, ctx_pos=ctx_pos, joint_pos=joint_pos,
         )  # fmt: skip
 
@@ -284,7 +240,6 @@ class SkinningPredictor(nn.Module):
         point_pos: torch.Tensor | None = None,
         context_pos: torch.Tensor | None = None,
         joint_pos: torch.Tensor | None = None,
-        prompt_image: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Skinning weights, conditioned on the rigidity prompt when given.
 
@@ -294,17 +249,15 @@ class SkinningPredictor(nn.Module):
             prompt_tokens: (B, M, vis_dim) `E_vis` tokens, or None for the plain backbone.
             context: (B, Nc, 6) points the joints attend to (None = the query points).
             chunk: points per chunk; log: return log-weights.
-            point_pos, context_pos, joint_pos: (B, n, 3) ``(u, v, visible)`` of the points, context points
-                and joints in the prompt view (`prompt_positions`); used by a ``spatial`` model, which
-                falls back to content-only attention without them.
-            prompt_image: (B, 3, H, W) the prompt in [0, 1], read by a ``map_read`` model.
+            point_pos, context_pos, joint_pos: (B, n, pos_dim) rows of the points, context points and joints
+                in the prompt view (`prepare`); used by a ``spatial`` model, which falls back to content-only
+                attention without them.
 
         Returns:
             (B, N, J) weights (or log-weights).
         """
         return self.backbone(
-            points, joints, hops, mask, latents, context=context, inject=self.injection(prompt_tokens, prompt_image),
-            chunk=chunk,
+            points, joints, hops, mask, latents, context=context, inject=self.injection(prompt_tokens), chunk=chunk,
             log=log, point_pos=point_pos, context_pos=context_pos, joint_pos=joint_pos,
         )  # fmt: skip
 
@@ -329,8 +282,8 @@ def predict_weights(
     max_context: int = 8192,
     prune: float = 0.0,
     positions: tuple[np.ndarray, np.ndarray] | None = None,
-    prompt_image: torch.Tensor | None = None,
     levels: np.ndarray | None = None,
+    level_bands: tuple[tuple[float, float], ...] = LEVEL_BANDS,
 ) -> np.ndarray:
     """Per-vertex skinning weights of one mesh, in bounded memory.
 
@@ -345,18 +298,20 @@ def predict_weights(
             (seeded, evenly drawn) subsample of that many vertices, so joint features do not depend
             on vertex density or count.
         prune: zero entries below ``prune · rowmax`` and renormalize (0 = raw softmax).
-        positions: ``(vertex_pos (V, 3), joint_pos (J, 3))`` from `prompt_positions` for the view the
-            prompt was drawn in (a ``spatial`` model needs them to tell which paint is whose); 6 columns
-            for a ``pixel_read`` model (`with_pixels`).
-        prompt_image: (1, 3, H, W) the prompt in [0, 1], for a ``map_read`` model.
+        positions: ``(vertex rows (V, pos_dim), joint rows (J, pos_dim))`` from `SkinningPredictor.prepare`
+            for the view the prompt was painted in (a ``spatial`` model needs them to tell which paint is whose).
         levels: (V,) painted rigidity level of each vertex (-1 none; hidden vertices already given theirs by
-            `spread_levels`), which a ``level_match`` model enforces with a prompt, after ``prune``.
+            `spread_levels`): when given, level matching puts each vertex's entropy in its level's band of
+            ``level_bands`` after ``prune`` (`viprig.models.level_match`; nothing learned).
 
     Returns:
         (V, J) float32 weights, rows summing to 1.
+
+    Raises:
+        RigError: for a prompt without a `SkinningPredictor`, or positions / levels of the wrong size.
     """
     if prompt_tokens is not None and not isinstance(model, SkinningPredictor):
-        raise ValueError("prompt_tokens need a SkinningPredictor; a bare SkinningBackbone takes no prompt")
+        raise RigError("prompt_tokens need a SkinningPredictor; a bare SkinningBackbone takes no prompt")
     param = next(model.parameters())
     dev, dt = param.device, param.dtype
     pts = torch.from_numpy(np.concatenate([vertices, normals], 1).astype(np.float32))[None].to(dev, dt)
@@ -368,30 +323,29 @@ def predict_weights(
         p_pos = torch.as_tensor(np.asarray(positions[0], np.float32))[None].to(dev, dt)
         j_pos = torch.as_tensor(np.asarray(positions[1], np.float32))[None].to(dev, dt)
         if p_pos.shape[1] != pts.shape[1] or j_pos.shape[1] != joints.shape[1]:
-            raise ValueError(f"positions cover {p_pos.shape[1]} vertices and {j_pos.shape[1]} joints; expected "
-                             f"{pts.shape[1]} and {joints.shape[1]}")  # fmt: skip
+            raise RigError(f"positions cover {p_pos.shape[1]} vertices and {j_pos.shape[1]} joints; expected "
+                           f"{pts.shape[1]} and {joints.shape[1]}")  # fmt: skip
     V = pts.shape[1]
     if V > max_context:
         idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))).to(dev)
         ctx = pts[:, idx]
         ctx_pos = None if p_pos is None else p_pos[:, idx]
-    matched = isinstance(model, SkinningPredictor) and model.config.level_match and prompt_tokens is not None
-    if matched and (levels is None or len(levels) != V):
-        raise ValueError(f"a level_match model needs the painted level of each of the {V} vertices (levels=...)")
+    matched = levels is not None
+    if matched and len(levels) != V:
+        raise RigError(f"level matching needs the painted level of each of the {V} vertices; got {len(levels)}")
     if isinstance(model, SkinningPredictor):
         pt = None if prompt_tokens is None else (prompt_tokens if prompt_tokens.dim() == 3 else prompt_tokens[None])
         w = model(
             pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context=ctx, chunk=chunk,
             point_pos=p_pos, context_pos=ctx_pos, joint_pos=j_pos, log=matched,
-            prompt_image=None if prompt_image is None else prompt_image.to(dev, dt),
         )  # fmt: skip
     else:
-        w = model(pts, joints.to(dt), hops, mask, lat, context=ctx, chunk=chunk)
+        w = model(pts, joints.to(dt), hops, mask, lat, context=ctx, chunk=chunk, log=matched)
     w = w[0].float().cpu().numpy()
     log_w, w = (w, np.exp(w)) if matched else (None, w)
     if prune > 0:
         w = np.where(w >= prune * w.max(1, keepdims=True), w, 0.0)
         w = w / w.sum(1, keepdims=True)
     if matched:  # over the joints pruning left (the strongest few where a blend is painted over a single one)
-        w = match_levels(w, levels, model.config.level_bands, unpruned_log=log_w)
+        w = match_levels(w, levels, level_bands, unpruned_log=log_w)
     return w.astype(np.float32)
