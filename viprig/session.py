@@ -18,6 +18,7 @@ from PIL import Image
 
 from .errors import RigError
 from .mesh import MESH_EXTENSIONS, load_mesh
+from .prompts.parsed import RigidityPaint, SkeletonSketch
 from .rig import Rig
 from .rig_io import try_load_rig
 from .skeleton import Skeleton
@@ -148,25 +149,21 @@ class Session:
             raise RigError("There are no weights to derive a rigidity map from yet; predict skinning first.")
         return _canvas(self.rendering(), rigidity_strokes(self.mesh, self.weights, self.canvas_view))
 
-    def read_skeleton_pad(self, pad: dict | None) -> Image.Image:
-        """The skeleton prompt in a drawing pad's value, at the models' view size.
+    def read_skeleton_pad(self, pad: dict | None) -> SkeletonSketch:
+        """The skeletal sketch on a drawing pad, read once, in the session's view.
 
         Raises:
-            RigError: when nothing is drawn or the colours are not the brushes'.
+            RigError: when nothing is drawn, the colours are not the brushes', or no joint is drawn.
         """
-        from .prompts.drawing import read_skeleton_drawing
-
         if not _has_strokes(pad):
             raise RigError("The pad is empty: draw joints (red dots) and bones (green lines), or press auto rig.")
-        return read_skeleton_drawing(pad, background=self.rendering(), size=self.view.size)
+        return SkeletonSketch.read(pad, self.view, background=self.rendering())
 
-    def read_rigidity_pad(self, pad: dict | None) -> Image.Image | None:
-        """The rigidity prompt in a painting pad's value at the models' view size; None when nothing is painted."""
-        from .prompts.drawing import read_rigidity_drawing
-
+    def read_rigidity_pad(self, pad: dict | None) -> RigidityPaint | None:
+        """The rigidity painting on a pad, read once, in the session's view; None when nothing is painted."""
         if not _has_strokes(pad):
             return None
-        return read_rigidity_drawing(pad, background=self.rendering(), size=self.view.size)
+        return RigidityPaint.read(pad, self.view, background=self.rendering())
 
     # ---- rounds --------------------------------------------------------------------------------
 
