@@ -3,7 +3,8 @@
 Usage: blender -b --factory-startup --python tools/blender_check.py -- FILE.glb OUT.json
 
 Writes {"bones", "vertex_groups", "vertices", "armatures", "meshes", "bone_names",
-"vertex_group_names", "actions"} (counts summed over all objects). Exits nonzero on failure.
+"vertex_group_names", "actions", "mirrored_bones"} (counts summed over all objects; "mirrored_bones" are the
+bones whose Blender-flipped name, ``foo.L`` <-> ``foo.R``, is another bone). Exits nonzero on failure.
 """
 
 import json
@@ -39,6 +40,11 @@ def main() -> int:
         "vertex_group_names": [g.name for m in meshes for g in m.vertex_groups],
         "actions": len(bpy.data.actions),
     }
+    # Blender's own left/right pairing (what Symmetrize and X-mirror use): a bone is mirrored when the name
+    # bpy.utils.flip_name gives it (foo.L <-> foo.R) is another bone of the armature.
+    names = set(result["bone_names"])
+    flipped = {n: bpy.utils.flip_name(n) for n in result["bone_names"]}
+    result["mirrored_bones"] = sorted(n for n, f in flipped.items() if f != n and f in names)
     with open(out, "w") as f:
         json.dump(result, f, indent=1)
     return 0
