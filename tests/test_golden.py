@@ -49,3 +49,13 @@ def test_pipeline_outputs_match_the_recorded_ones(rigger, name):
             np.testing.assert_allclose(got[key], ref, atol=WEIGHT_ATOL, rtol=0, err_msg=key)
         else:
             np.testing.assert_array_equal(got[key], ref, err_msg=key)
+
+
+def test_generated_skeletons_come_with_mirrored_bone_names(rigger):
+    rig = viprig.load_rig(REPO / "assets" / "examples" / "CesiumMan.glb")
+    view = rigger.select_view(rig.mesh)
+    names = rigger.generate_skeleton(rig.mesh, viprig.skeleton_prompt(rig.mesh, rig.skeleton, view), view).names
+    assert len(set(names)) == len(names)
+    left = {n[:-2] for n in names if n.endswith(".L")}
+    right = {n[:-2] for n in names if n.endswith(".R")}
+    assert left and left == right, names  # every sided bone has its mirror, as Blender's Symmetrize needs

@@ -25,6 +25,7 @@ if TYPE_CHECKING:  # torch loads only when a model runs, so `import viprig` stay
     from .models.skinning_predictor import SkinningPredictor
     from .models.visual_encoder import VisualEncoder
 
+from .bone_names import with_bone_names
 from .errors import RigError
 from .models.decode_options import DecodeOptions
 from .models.level_match import LEVEL_BANDS
@@ -145,7 +146,7 @@ class Rigger:
             progress: ``progress(fraction, message)`` callback.
 
         Returns:
-            A `Skeleton` in the model frame.
+            A `Skeleton` in the model frame, its joints named by topology and symmetry (`viprig.bone_names`).
         """
         _check_mesh(mesh)
         if method not in ("model", "lift"):
@@ -160,7 +161,7 @@ class Rigger:
             from .sketch import sketch_skeleton
 
             progress(0.5, "lifting the sketch into the mesh")
-            return sketch_skeleton(mesh, sketch, buffers=buffers)
+            return with_bone_names(sketch_skeleton(mesh, sketch, buffers=buffers))
         import torch
 
         model, c = self.skeleton_model, self.config
@@ -180,10 +181,12 @@ class Rigger:
             pixels = None if sketch is None else _image_tensor(sketch.image)
             tokens = self._prompt_tokens(pixels)
             progress(0.4, "generating joints")
-            return model.generate(
+            skeleton = model.generate(
                 latents, tokens, options, guide=guide, prompt_image=pixels,
                 project=None if sketch is None else partial(view_positions, sketch.view),
             )  # fmt: skip
+        progress(0.95, "naming the bones")
+        return with_bone_names(skeleton)  # by topology and symmetry, .L / .R for Blender's mirror tools
 
     # ------------------------------------------------------------------ stage 2
     def predict_skinning(

@@ -36,7 +36,10 @@ class DecodeOptions:
         Raises:
             RigError: for a field `DecodeOptions` does not have.
         """
-        unknown = sorted(set(overrides) - {f.name for f in fields(cls)})
+        unknown = sorted(set(overrides) - DECODE_FIELDS)
         if unknown:
             raise RigError(f"Unknown decoding option(s) {unknown}; use {[f.name for f in fields(cls)]}.")
         return replace(options if options is not None else cls(), **overrides)
+
+
+DECODE_FIELDS = frozenset(f.name for f in fields(DecodeOptions))

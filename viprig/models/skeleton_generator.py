@@ -30,10 +30,9 @@ from ..errors import RigError
 from ..skeleton import MAX_JOINTS, Skeleton
 from ..tokenizer import SkeletonTokenizer
 from .adapters import GatedAdapter, ImageRead, PerceiverResampler, SpatialAdapter
-from .decode_options import DecodeOptions
+from .decode_options import DECODE_FIELDS, DecodeOptions
 from .skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig, next_token_loss
-from .skeleton_decoding import Projector, decode_tokens
-from .sketch_guidance import SketchGuide
+from .skeleton_decoding import decode_tokens
 
 FUSIONS = ("full", "ca2", "ca4", "prefix")
 
@@ -235,48 +234,30 @@ class SkeletonGenerator(nn.Module):
     # ------------------------------------------------------------------------------------- decoding
 
     def generate_tokens(
-        self,
-        shape_latents: torch.Tensor,
-        prompt_tokens: torch.Tensor | None = None,
-        options: DecodeOptions | None = None,
-        *,
-        project: Projector | None = None,
-        prompt_image: torch.Tensor | None = None,
-        guide: SketchGuide | None = None,
-        **overrides,
-    ) -> list[int]:
+        self, shape_latents: torch.Tensor, prompt_tokens: torch.Tensor | None = None,
+        options: DecodeOptions | None = None, **inputs,
+    ) -> list[int]:  # fmt: skip
         """Decode one token sequence ``[BOS, …, EOS]``; see `generate` for the arguments."""
-        opts = DecodeOptions.of(options, **overrides)
-        return decode_tokens(self, shape_latents, prompt_tokens, opts, project=project, prompt_image=prompt_image,
-                             guide=guide)  # fmt: skip
+        overrides = {k: inputs.pop(k) for k in DECODE_FIELDS if k in inputs}
+        return decode_tokens(self, shape_latents, prompt_tokens, DecodeOptions.of(options, **overrides), **inputs)
 
     def generate(
-        self,
-        shape_latents: torch.Tensor,
-        prompt_tokens: torch.Tensor | None = None,
-        options: DecodeOptions | None = None,
-        *,
-        project: Projector | None = None,
-        prompt_image: torch.Tensor | None = None,
-        guide: SketchGuide | None = None,
-        **overrides,
-    ) -> Skeleton:
+        self, shape_latents: torch.Tensor, prompt_tokens: torch.Tensor | None = None,
+        options: DecodeOptions | None = None, **inputs,
+    ) -> Skeleton:  # fmt: skip
         """Generate a skeleton in the [-1, 1] frame.
 
         Args:
             shape_latents: (1, L, Ds) or (L, Ds) shape latents of the mesh.
             prompt_tokens: (1, M, media_dim) E_vis tokens of the skeletal prompt; None runs the
                 backbone alone (adapters off).
-            options: greedy or sampled, seed, joint budget, KV cache (`DecodeOptions`); ``**overrides``
-                replace single fields (``seed=3``, ``max_joints=12``, …).
-            project: ``(N, 3) points -> (N, 3) (u, v, visible)`` in the prompt's view (for instance
-                `viprig.prompts.positions.view_positions` bound to the view); required by a ``spatial``
-                model with a prompt.
-            prompt_image: (1, 3, H, W) or (3, H, W) prompt image in [0, 1]; required by a ``sketch_read``
-                model with a prompt (other models ignore it).
-            guide: a fresh `viprig.models.sketch_guidance.SketchGuide` of the drawn joints, whose
-                log-potentials are added to the logits at every step (sketch-guided decoding); works with
-                or without ``prompt_tokens``.
+            options: greedy or sampled, seed, joint budget, KV cache (`DecodeOptions`).
+            **inputs: single `DecodeOptions` fields to override (``seed=3``, ``max_joints=12``, …), and what the
+                prompt path reads: ``project``, ``(N, 3) points -> (N, 3) (u, v, visible)`` in the prompt's view
+                (`viprig.prompts.positions.view_positions` bound to it; a ``spatial`` model with a prompt needs
+                it); ``prompt_image``, the (1, 3, H, W) prompt in [0, 1] (a ``sketch_read`` model with a prompt
+                needs it, others ignore it); ``guide``, a fresh `viprig.models.sketch_guidance.SketchGuide`
+                whose log-potentials are added to the logits at every step (with or without a prompt).
 
         Returns:
             A valid `Skeleton` (joints numbered in sequence order, root 0).
@@ -284,10 +265,9 @@ class SkeletonGenerator(nn.Module):
         Raises:
             RigError: for bad arguments, or when decoding cannot close the tree.
         """
+        overrides = {k: inputs.pop(k) for k in DECODE_FIELDS if k in inputs}
         opts = DecodeOptions.of(options, **overrides)
-        tokens = self.generate_tokens(
-            shape_latents, prompt_tokens, opts, project=project, prompt_image=prompt_image, guide=guide
-        )
+        tokens = self.generate_tokens(shape_latents, prompt_tokens, opts, **inputs)
         return SkeletonTokenizer(opts.max_joints or MAX_JOINTS).decode(tokens)
 
 

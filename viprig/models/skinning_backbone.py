@@ -299,7 +299,7 @@ class SkinningBackbone(nn.Module):
         chunk: int | None = None,
         log: bool = False,
         point_pos: torch.Tensor | None = None,
-        ctx_pos: torch.Tensor | None = None,
+        context_pos: torch.Tensor | None = None,
         joint_pos: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Injection → JPCA → injection → cosine head, chunked over points.
@@ -312,7 +312,7 @@ class SkinningBackbone(nn.Module):
             inject: adapter callables at the injection points (None = plain backbone).
             chunk: points per chunk for both the context pass and the query pass (None = one chunk).
             log: return log-weights (for the KL loss) instead of weights.
-            point_pos, ctx_pos, joint_pos: (B, n, 3) prompt-view positions of the query points, the
+            point_pos, context_pos, joint_pos: (B, n, 3) prompt-view positions of the query points, the
                 context points (None with ``f_ctx=None``: the query points') and the joints, handed
                 to the injection callables (the backbone itself ignores them).
 
@@ -321,14 +321,14 @@ class SkinningBackbone(nn.Module):
         """
         inj = inject or Injection()
         if f_ctx is None:
-            f_ctx, ctx_pos = f_p, point_pos
+            f_ctx, context_pos = f_p, point_pos
         f_j = _apply(inj.pre_joint, f_j, joint_pos)
         joint_states: list[torch.Tensor] = []
 
         def ctx_chunks(upto: int) -> Iterator[torch.Tensor]:
             # points at JPCA stage `upto`: pre-injection then the earlier point→joint steps
             for sl in _chunks(f_ctx.shape[1], chunk):
-                h = _apply(inj.pre_point, f_ctx[:, sl], _rows(ctx_pos, sl))
+                h = _apply(inj.pre_point, f_ctx[:, sl], _rows(context_pos, sl))
                 for k in range(upto):
                     h = self.jpca[k].points_from_joints(h, joint_states[k], mask)
                 yield h
@@ -391,7 +391,7 @@ class SkinningBackbone(nn.Module):
         f_j = self.joint_stream(joints, hops, mask, latents)
         return self.match(
             f_p, f_j, mask, f_ctx=f_ctx, inject=inject, chunk=chunk, log=log, point_pos=point_pos,
-            ctx_pos=context_pos, joint_pos=joint_pos,
+            context_pos=context_pos, joint_pos=joint_pos,
         )  # fmt: skip
 
 

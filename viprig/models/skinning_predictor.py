@@ -206,24 +206,14 @@ class SkinningPredictor(nn.Module):
         return positions
 
     def match(
-        self,
-        f_p: torch.Tensor,
-        f_j: torch.Tensor,
-        mask: torch.Tensor,
-        prompt_tokens: torch.Tensor | None = None,
-        *,
-        f_ctx: torch.Tensor | None = None,
-        chunk: int | None = None,
-        log: bool = False,
-        point_pos: torch.Tensor | None = None,
-        ctx_pos: torch.Tensor | None = None,
-        joint_pos: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        """From cached stream features (the adapter-training path); see `SkinningBackbone.match`."""
-        return self.backbone.match(
-            f_p, f_j, mask, f_ctx=f_ctx, inject=self.injection(prompt_tokens), chunk=chunk, log=log,
-            point_pos=point_pos, ctx_pos=ctx_pos, joint_pos=joint_pos,
-        )  # fmt: skip
+        self, f_p: torch.Tensor, f_j: torch.Tensor, mask: torch.Tensor, prompt_tokens: torch.Tensor | None = None,
+        **stream,
+    ) -> torch.Tensor:  # fmt: skip
+        """From cached stream features (the adapter-training path): `SkinningBackbone.match` with the prompt.
+
+        ``stream`` are its keywords (``f_ctx``, ``chunk``, ``log``, ``point_pos``, ``context_pos``, ``joint_pos``).
+        """
+        return self.backbone.match(f_p, f_j, mask, inject=self.injection(prompt_tokens), **stream)
 
     def forward(
         self,
@@ -233,33 +223,21 @@ class SkinningPredictor(nn.Module):
         mask: torch.Tensor,
         latents: torch.Tensor,
         prompt_tokens: torch.Tensor | None = None,
-        *,
-        context: torch.Tensor | None = None,
-        chunk: int | None = None,
-        log: bool = False,
-        point_pos: torch.Tensor | None = None,
-        context_pos: torch.Tensor | None = None,
-        joint_pos: torch.Tensor | None = None,
+        **stream,
     ) -> torch.Tensor:
         """Skinning weights, conditioned on the rigidity prompt when given.
 
         Args:
-            points: (B, N, 6) query points; joints (B, J, 9); hops (B, J, J); mask (B, J) bool.
-            latents: (B, L, Ds) shape latents (from `backbone.encode_shape`).
+            points, joints, hops, mask, latents: as `SkinningBackbone.forward`.
             prompt_tokens: (B, M, vis_dim) `E_vis` tokens, or None for the plain backbone.
-            context: (B, Nc, 6) points the joints attend to (None = the query points).
-            chunk: points per chunk; log: return log-weights.
-            point_pos, context_pos, joint_pos: (B, n, pos_dim) rows of the points, context points and joints
-                in the prompt view (`prepare`); used by a ``spatial`` model, which falls back to content-only
-                attention without them.
+            **stream: `SkinningBackbone.forward`'s keywords (``context``, ``chunk``, ``log``, and the
+                ``point_pos`` / ``context_pos`` / ``joint_pos`` rows from `prepare`, which a ``spatial``
+                model reads; without them it attends by content alone).
 
         Returns:
             (B, N, J) weights (or log-weights).
         """
-        return self.backbone(
-            points, joints, hops, mask, latents, context=context, inject=self.injection(prompt_tokens), chunk=chunk,
-            log=log, point_pos=point_pos, context_pos=context_pos, joint_pos=joint_pos,
-        )  # fmt: skip
+        return self.backbone(points, joints, hops, mask, latents, inject=self.injection(prompt_tokens), **stream)
 
 
 def skeleton_tensors(skeleton, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -318,7 +296,7 @@ def predict_weights(
     lat = shape_latents if shape_latents.dim() == 3 else shape_latents[None]
     lat = lat.to(dev, dt)
     joints, hops, mask = skeleton_tensors(skeleton, dev)
-    ctx = ctx_pos = p_pos = j_pos = None
+    ctx = context_pos = p_pos = j_pos = None
     if positions is not None:
         p_pos = torch.as_tensor(np.asarray(positions[0], np.float32))[None].to(dev, dt)
         j_pos = torch.as_tensor(np.asarray(positions[1], np.float32))[None].to(dev, dt)
@@ -329,7 +307,7 @@ def predict_weights(
     if V > max_context:
         idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))).to(dev)
         ctx = pts[:, idx]
-        ctx_pos = None if p_pos is None else p_pos[:, idx]
+        context_pos = None if p_pos is None else p_pos[:, idx]
     matched = levels is not None
     if matched and len(levels) != V:
         raise RigError(f"level matching needs the painted level of each of the {V} vertices; got {len(levels)}")
@@ -337,7 +315,7 @@ def predict_weights(
         pt = None if prompt_tokens is None else (prompt_tokens if prompt_tokens.dim() == 3 else prompt_tokens[None])
         w = model(
             pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context=ctx, chunk=chunk,
-            point_pos=p_pos, context_pos=ctx_pos, joint_pos=j_pos, log=matched,
+            point_pos=p_pos, context_pos=context_pos, joint_pos=j_pos, log=matched,
         )  # fmt: skip
     else:
         w = model(pts, joints.to(dt), hops, mask, lat, context=ctx, chunk=chunk, log=matched)
