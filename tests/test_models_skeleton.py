@@ -202,6 +202,15 @@ def test_config_roundtrip_keeps_types():
         config_from_dict(VisualEncoderConfig, {"no_such_field": 1})
 
 
+def test_configs_of_earlier_versions_load_without_their_retired_fields():
+    """Inference options moved to the pipeline config are dropped; a retired variant that was on is refused."""
+    data = config_to_dict(SkeletonGeneratorConfig(backbone=tiny_backbone_config()))
+    old = {**data, "sketch_guidance": True, "guide_sigma_uv": 0.7, "coverage": False, "resample_shape": False}
+    assert config_from_dict(SkeletonGeneratorConfig, old) == config_from_dict(SkeletonGeneratorConfig, data)
+    with pytest.raises(RigError, match="coverage"):
+        config_from_dict(SkeletonGeneratorConfig, {**data, "coverage": True})
+
+
 @pytest.mark.exact
 def test_shape_encoder_is_deterministic_and_permutation_invariant():
     torch.manual_seed(0)
@@ -466,3 +475,19 @@ def test_image_read_from_a_pooled_pyramid_is_the_same_read():
     image = torch.rand(1, 3, 64, 64)
     pos = torch.cat([torch.rand(1, 7, 2) * 2 - 1, (torch.rand(1, 7, 1) > 0.3).float()], -1)
     assert torch.equal(read(image, pos), read(image, pos, read.pyramid(image)))
+
+
+def test_load_reads_decoding_options_an_older_generator_config_carried(tmp_path):
+    """A weights folder without pipeline.json takes the inference options its model config still has."""
+    import json
+
+    from viprig.pipeline import PipelineConfig, load
+
+    gen = tiny_generator("full")
+    d = save_pretrained(gen, gen.config, tmp_path / "skeleton-generator")
+    meta = json.loads((d / "config.json").read_text())
+    meta["config"].update(sketch_guidance=False, guide_eps=1e-4)
+    (d / "config.json").write_text(json.dumps(meta))
+    rigger = load(tmp_path)
+    assert rigger.config == PipelineConfig(sketch_guidance=False, guide_eps=1e-4)
+    assert isinstance(rigger.skeleton_model, SkeletonGenerator)
