@@ -1,8 +1,14 @@
 """Copy trained models from run folders into ``assets/checkpoints/`` with a complete model card.
 
-    python tools/ship_checkpoints.py NAME=RUN_DIR ... --summary NAME="one line" --limitations NAME="text"
+    python tools/ship_checkpoints.py NAME=RUN_DIR ... --summary NAME="one line" --limitations NAME="text" \
+        [--pipeline KEY=VALUE ...]
 
 ``NAME=assets/checkpoints/NAME`` rewrites the card of weights already shipped (new benchmark numbers).
+
+Every call also writes ``assets/checkpoints/pipeline.json``, the `viprig.pipeline.PipelineConfig` the
+shipped weights are used with (sketch guidance, level matching, pruning…; inference options, which no
+training recipe sets): the file already there (or the defaults, which are the shipped settings), with
+each ``--pipeline key=value`` applied (values parse as JSON, e.g. ``--pipeline level_match=false``).
 
 Only ``config.json`` and ``model.safetensors`` are copied; the card (kept in config.json under
 ``card`` and rendered to README.md) gains a summary, where the weights came from, the benchmark numbers
@@ -18,9 +24,28 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from viprig.hub import render_card  # noqa: E402
+from viprig.hub import config_to_dict, load_config_file, render_card, save_config_file  # noqa: E402
+from viprig.pipeline import PIPELINE_CONFIG, PipelineConfig  # noqa: E402
+from viprig.train.loop import job_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def ship_pipeline_config(checkpoints: Path, overrides: list[str]) -> PipelineConfig:
+    """Write ``checkpoints/pipeline.json``: the one there (or the defaults) with ``overrides`` applied.
+
+    Args:
+        checkpoints: the checkpoints folder.
+        overrides: ``key=value`` strings naming `PipelineConfig` fields.
+
+    Returns:
+        The config written.
+    """
+    path = checkpoints / PIPELINE_CONFIG
+    shipped = config_to_dict(load_config_file(PipelineConfig, path)) if path.is_file() else None
+    config = job_config(PipelineConfig, shipped, overrides)  # the same key=value rules as training's --set
+    save_config_file(config, path)
+    return config
 
 
 def main() -> None:
@@ -29,6 +54,8 @@ def main() -> None:
     p.add_argument("--summary", action="append", default=[], help="NAME=one-line summary")
     p.add_argument("--limitations", action="append", default=[], help="NAME=limitations text")
     p.add_argument("--results", action="append", default=[], help="NAME=section:table:row-prefix to quote")
+    p.add_argument("--pipeline", action="append", default=[], metavar="KEY=VALUE",
+                   help="a PipelineConfig field for assets/checkpoints/pipeline.json, e.g. guide_eps=1e-5")  # fmt: skip
     args = p.parse_args()
     summaries = dict(s.split("=", 1) for s in args.summary)
     limits = dict(s.split("=", 1) for s in args.limitations)
@@ -70,6 +97,8 @@ def main() -> None:
         (dst / "config.json").write_text(json.dumps(meta, indent=2) + "\n")
         (dst / "README.md").write_text(render_card(f"ViP-Rig {meta['kind']}", card))
         print(f"shipped {name} from {run} ({(dst / 'model.safetensors').stat().st_size / 1e6:.1f} MB)")
+    config = ship_pipeline_config(ROOT / "assets/checkpoints", args.pipeline)
+    print(f"wrote assets/checkpoints/{PIPELINE_CONFIG}: {config}")
 
 
 if __name__ == "__main__":

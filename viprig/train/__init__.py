@@ -1,12 +1,14 @@
-"""Training jobs: ``python -m viprig.train JOB --config cfg.json --set key=value --data DIR --out DIR``.
+"""Training jobs: ``python -m viprig.train --config configs/NAME.json [--set key=value ...] [--resume]``.
 
-Jobs: ``skeleton-backbone``, ``skeleton-adapters`` (`viprig.train.skeleton`), ``visual-encoder``
-(`viprig.train.visual`), ``skinning-backbone``, ``skinning-adapters`` (`viprig.train.skinning`). The
-shared loop (AdamW + OneCycle, checkpoints, logs, DDP) is `viprig.train.loop`.
+Jobs: ``visual-encoder`` (`viprig.train.visual`), ``skeleton-backbone`` (`viprig.train.skeleton`),
+``skeleton-adapters`` (`viprig.train.skeleton_adapters`), ``skinning-backbone`` (`viprig.train.skinning`),
+``skinning-adapters`` (`viprig.train.skinning_adapters`). Recipes (``configs/*.json``) are loaded by
+`viprig.train.recipes`; both adapter jobs build on `viprig.train.adapters`, every job on
+`viprig.train.common` and the shared loop (AdamW + OneCycle, checkpoints, logs, DDP) in `viprig.train.loop`.
 """
 
-from .loop import TrainConfig, fit, init_distributed, job_config
+JOBS = ("visual-encoder", "skeleton-backbone", "skeleton-adapters", "skinning-backbone", "skinning-adapters")
 
-JOBS = ("skeleton-backbone", "skeleton-adapters", "visual-encoder", "skinning-backbone", "skinning-adapters")
+from .loop import TrainConfig, fit, init_distributed, job_config  # noqa: E402
 
 __all__ = ["JOBS", "TrainConfig", "fit", "init_distributed", "job_config"]

@@ -286,24 +286,81 @@ def seed_everything_for_job(seed: int) -> None:
     random.seed(seed)
 
 
-def job_config(cls: type, config_path: str | None, overrides: Sequence[str] = (), **fields: Any):
-    """Build a job's dataclass config: defaults ← ``--config`` JSON ← ``--set key=value`` ← explicit fields.
+RECIPE_KEYS = ("job", "about")  # a recipe file's own keys: the job it runs and one line on what it reproduces
+
+
+def read_recipe(path: str | os.PathLike) -> dict:
+    """A recipe file (``configs/NAME.json``): a JSON object of job fields plus `RECIPE_KEYS`.
+
+    Raises:
+        RigError: when the file cannot be read or is not a JSON object.
+    """
+    from ..errors import RigError
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise RigError(f"Cannot read the recipe {path}: {err}.") from err
+    if not isinstance(data, dict):
+        raise RigError(f"{path} does not hold a recipe (expected a JSON object of job fields).")
+    return data
+
+
+def check_fields(cls: type, data: dict, where: str = "") -> None:
+    """Refuse any key of ``data`` (nested sections included) that is not a field of the dataclass ``cls``.
+
+    Stricter than loading a saved model config: a retired field (a config's ``RETIRED``, such as an
+    inference option now in `viprig.pipeline.PipelineConfig`) is an error here, because a recipe that sets
+    it expects it to change the training.
+
+    Raises:
+        RigError: naming the first unknown or retired key.
+    """
+    import dataclasses
+    import typing
+
+    from ..errors import RigError
+
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key, value in data.items():
+        path = f"{where}{key}"
+        if key in getattr(cls, "RETIRED", {}):
+            raise RigError(
+                f"{path}: {cls.__name__}.{key} is retired (an inference option now in viprig.pipeline.PipelineConfig, "
+                "or a variant no longer built); remove it from the recipe."
+            )
+        if key not in names:
+            raise RigError(f"{path}: {cls.__name__} has no field {key!r}; known: {sorted(names)}.")
+        if dataclasses.is_dataclass(hints[key]) and isinstance(value, dict):
+            check_fields(hints[key], value, f"{path}.")
+
+
+def job_config(cls: type, config: str | os.PathLike | dict | None, overrides: Sequence[str] = (), **fields: Any):
+    """Build a job's dataclass config: defaults ← recipe ← ``--set key=value`` ← explicit fields.
 
     Args:
         cls: the job's config dataclass.
-        config_path: a JSON file of (possibly nested) fields, or None.
+        config: a recipe file (or its parsed dict) of (possibly nested) fields, or None; its `RECIPE_KEYS`
+            are skipped (`viprig.train.recipes.load_job` checks ``job``), any other key must be a field.
         overrides: ``"train.steps=20"``-style strings; values parse as JSON, else as plain strings.
         **fields: top-level fields from dedicated flags (``data=...``); None values are skipped.
 
     Returns:
         The config instance.
+
+    Raises:
+        RigError: for an unknown or retired field, in the recipe or in an override.
     """
     from ..errors import RigError
     from ..hub import config_from_dict, config_to_dict
 
     data = config_to_dict(cls())
-    if config_path:
-        _merge(data, json.loads(Path(config_path).read_text()))
+    if config is not None:
+        recipe = dict(config) if isinstance(config, dict) else read_recipe(config)
+        recipe = {k: v for k, v in recipe.items() if k not in RECIPE_KEYS}
+        check_fields(cls, recipe)
+        _merge(data, recipe)
     for item in overrides:
         key, sep, raw = item.partition("=")
         if not sep:

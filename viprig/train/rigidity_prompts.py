@@ -11,14 +11,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from .skeleton import image_tensor
-
-
-def default_view(sample):
-    """The prompt view of a training sample: `viprig.view.select_view` of its mesh and skeleton."""
-    from ..view import select_view
-
-    return select_view(sample.mesh, sample.skeleton)[0]
+from .common import image_tensor
 
 
 def default_rigidity_prompts(

@@ -1,17 +1,13 @@
-"""Stage-2 training jobs (paper §3.2): ``skinning-backbone`` and ``skinning-adapters``.
+"""Stage-2 training jobs (paper §3.2): ``skinning-backbone`` here, ``skinning-adapters`` in `skinning_adapters`.
 
 - ``skinning-backbone``: the Puppeteer-style `SkinningBackbone` (γ learnable) trained with KL(q‖w) on
   ground-truth skeletons and weights, geometry only. Its shape encoder trains jointly by default; with
   ``shape_from=DIR`` (a trained `SkeletonBackbone`) the stage-1 shape encoder is copied in and frozen, and
   its latents are computed once. Either way the saved backbone carries its own shape encoder, so stage 2
   is self-contained (the pipeline calls ``backbone.encode_shape``).
-- ``skinning-adapters`` (trained by `viprig.train.skinning_adapters`): backbone (shape encoder and γ
-  included) and `E_vis` frozen; only `R_skin` and the variant's adapters (or the explicit γ head) train.
-  The prompt of each example is the rigidity prompt of its own ground-truth weights, so it reveals the
-  hidden rigidity style. The frozen outputs (point and joint stream features of a fixed vertex subset per
-  sample, and the `E_vis` tokens) are computed once and cached in ``out/features.pt`` (point features
-  stored as float16 to halve the cache), together with each point's and joint's position in the prompt
-  view (`prompt_positions`, for ``spatial`` models).
+- ``skinning-adapters``: backbone (shape encoder and γ included) and `E_vis` frozen; only `R_skin` and the
+  variant's adapters (or the explicit γ head) train. The prompt of each example is the rigidity prompt of
+  its own ground-truth weights, so it reveals the hidden rigidity style.
 - **Local repaints (beyond the paper, issue #6):** besides the ``prompts_per_sample`` perturbed GT prompts,
   each sample gets ``repaints_per_sample`` prompts in which one random region of the visible surface is
   repainted rigid; the target of those examples is the GT with the region's rows made one-hot, everything
@@ -21,35 +17,34 @@
 
 Each example is ``num_points`` vertices of one sample (a seeded subset per example, drawn with
 replacement when the mesh has fewer), so all examples of a batch have the same point count; joints are
-padded per batch with a mask.
+padded per batch with a mask. Both job configs live here; their defaults are the shipped recipe
+(``configs/skinning-backbone.json`` and ``configs/skinning-predictor.json``).
 """
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
-from ..hub import config_to_dict, load_pretrained, save_pretrained
+from ..hub import load_pretrained
 from ..models.sampling import surface_features
 from ..models.skinning_backbone import SkinningBackbone, SkinningBackboneConfig, joint_hops, joint_inputs, kl_loss
 from ..models.skinning_predictor import SkinningPredictorConfig
-from .loop import Dist, TrainConfig, barrier, fit, init_distributed, job_config, seed_everything_for_job
-from .skeleton import _card
+from .adapters import AdapterJob
+from .common import fit_and_save, load_skin_samples, sample_seed
+from .loop import Dist, TrainConfig, init_distributed, seed_everything_for_job
 
 # (sample, view, seeds, repaint_seeds) -> (images (P + R, 3, H, W) in [0, 1], repainted regions (R, V) bool)
 PromptFn = Callable[[object, object, list[int], list[int]], tuple[torch.Tensor, np.ndarray]]
-_SEED_MIX = 1_000_003
 
 
 @dataclass
 class SkinningBackboneJob:
-    """``python -m viprig.train skinning-backbone``.
+    """``python -m viprig.train skinning-backbone``; the defaults train the shipped 900-step backbone.
 
     Attributes:
         model: backbone (and shape encoder) sizes.
@@ -65,7 +60,7 @@ class SkinningBackboneJob:
     """
 
     model: SkinningBackboneConfig = field(default_factory=SkinningBackboneConfig)
-    train: TrainConfig = field(default_factory=lambda: TrainConfig(lr=5e-4))
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(steps=900, lr=5e-4))
     shape_from: str = ""
     data: str = "data/synthrig"
     out: str = "runs/skinning-backbone"
@@ -76,20 +71,15 @@ class SkinningBackboneJob:
 
 
 @dataclass
-class SkinningAdaptersJob:
-    """``python -m viprig.train skinning-adapters``.
+class SkinningAdaptersJob(AdapterJob):
+    """``python -m viprig.train skinning-adapters``; the defaults train the shipped predictor.
+
+    The shipped predictor is the explicit variant (γ head of width 256) with spatial queries and the pixel
+    read, trained on sharp repaints (``repaint_target="current"``, weight 16), 3,000 steps on 1,200
+    samples (deviations from the paper: docs/RESULTS.md). Fields beyond `AdapterJob`:
 
     Attributes:
-        model: predictor config (variant, prompt sizes); its ``backbone`` part is replaced by the loaded one.
-        train: optimization.
-        backbone: folder of the trained `SkinningBackbone`.
-        visual: folder of the trained `VisualEncoder` (its config selects the embedded or DINOv2 backend).
-        data: SynthRig folder.
-        out: output folder.
-        split: data split.
-        max_samples: use only the first n samples (0: all).
         num_points: query vertices cached per sample (one fixed seeded subset).
-        prompts_per_sample: perturbed rigidity prompts cached per sample (same weights, different noise).
         repaints_per_sample: prompts per sample with one random region repainted rigid (module docstring).
         points_per_step: cached points each example uses in a step (a seeded subset per batch; 0 = all),
             to halve the cost of a step without shrinking the cache.
@@ -100,37 +90,22 @@ class SkinningAdaptersJob:
     """
 
     model: SkinningPredictorConfig = field(
-        default_factory=lambda: SkinningPredictorConfig(spatial=True, num_queries=64)
+        default_factory=lambda: SkinningPredictorConfig(
+            variant="explicit", spatial=True, pixel_read=True, num_queries=64, gamma_hidden=256
+        )
     )
-    train: TrainConfig = field(default_factory=lambda: TrainConfig(lr=2e-3))
-    backbone: str = "assets/checkpoints/skinning-backbone"
-    visual: str = "assets/checkpoints/visual-encoder"
-    data: str = "data/synthrig"
-    out: str = "runs/skinning-adapters"
-    split: str = "train"
-    max_samples: int = 0
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(steps=3000, lr=2e-3))
+    backbone: str = "runs/skinning-backbone"
+    out: str = "runs/skinning-predictor"
+    max_samples: int = 1200
     num_points: int = 2048
-    prompts_per_sample: int = 2
     repaints_per_sample: int = 2
     points_per_step: int = 1024
-    repaint_weight: float = 4.0
-    repaint_target: str = "truth"
+    repaint_weight: float = 16.0
+    repaint_target: str = "current"
 
 
 # --------------------------------------------------------------------------------------------- data
-
-
-def load_skin_samples(data: str, split: str, max_samples: int = 0) -> list:
-    """SynthRig samples of one split: ``DATA/SPLIT`` when that folder exists, else ``DATA`` filtered by seed."""
-    from ..synth.character import split_of_seed
-    from ..synth.dataset import load_samples
-
-    root = Path(data) / split
-    if root.is_dir():
-        samples = load_samples(root)
-    else:
-        samples = [s for s in load_samples(data) if split_of_seed(int(s.character)) == split]
-    return samples[:max_samples] if max_samples > 0 else samples
 
 
 class SkinExamples:
@@ -252,7 +227,7 @@ def train_backbone(job: SkinningBackboneJob, samples: Sequence, *, resume: bool 
     backbone = SkinningBackbone(job.model)
     n_surf = job.model.shape.num_points
     surface = np.stack(
-        [surface_features(s.mesh, n_surf, job.train.seed * _SEED_MIX + i) for i, s in enumerate(samples)]
+        [surface_features(s.mesh, n_surf, sample_seed(job.train.seed, i)) for i, s in enumerate(samples)]
     )
     surface = torch.from_numpy(surface)  # (S, Ns, 6)
     latents = None
@@ -277,33 +252,16 @@ def train_backbone(job: SkinningBackboneJob, samples: Sequence, *, resume: bool 
         return batch
 
     params = [p for p in backbone.parameters() if p.requires_grad]
-    summary = fit(
-        BackboneLoss(backbone), params, make_batch, len(ex), job.train, job.out, d=d, resume=resume,
-        job=config_to_dict(job),
-    )  # fmt: skip
-    summary["num_examples"] = len(ex)
-    if d.main:
-        card = _card(job, summary, len(ex))
-        card["sources"] = {
-            "shape_encoder": job.shape_from or "trained jointly",
-            "gamma": float(backbone.gamma.detach()),
-        }
-        save_pretrained(backbone.cpu(), job.model, job.out, card)
-    barrier(d)
-    return summary
+
+    def card() -> dict:  # after training: γ is learned
+        gamma = float(backbone.gamma.detach())
+        return {"sources": {"shape_encoder": job.shape_from or "trained jointly", "gamma": gamma}}
+
+    return fit_and_save(
+        job, BackboneLoss(backbone), params, make_batch, len(ex), backbone, job.model, d=d, resume=resume, card=card
+    )
 
 
-def main(job: str, args: argparse.Namespace | Sequence[str]) -> dict:
-    """CLI entry for both skinning jobs (see ``python -m viprig.train -h``); also accepts an argv list."""
-    if not isinstance(args, argparse.Namespace):
-        from .__main__ import build_parser
-
-        args = build_parser().parse_args([job, *args])
-    cls = SkinningBackboneJob if job == "skinning-backbone" else SkinningAdaptersJob
-    cfg = job_config(cls, args.config, args.set or (), data=args.data, out=args.out)
-    samples = load_skin_samples(cfg.data, cfg.split, cfg.max_samples)
-    if job == "skinning-backbone":
-        return train_backbone(cfg, samples, resume=args.resume)
-    from .skinning_adapters import train_adapters  # it builds on this module's jobs and examples
-
-    return train_adapters(cfg, samples, resume=args.resume)
+def run(job: SkinningBackboneJob, *, resume: bool = False) -> dict:
+    """The ``skinning-backbone`` job: read ``job.data`` and train (see `train_backbone`)."""
+    return train_backbone(job, load_skin_samples(job.data, job.split, job.max_samples), resume=resume)

@@ -1,12 +1,15 @@
 """Stage-2 adapter training (``skinning-adapters``): frozen backbone and `E_vis`, trainable `R_skin` + adapters.
 
-The job config (`SkinningAdaptersJob`), the examples (`SkinExamples`) and the CLI live in
-`viprig.train.skinning`; this module holds what only the adapter stage needs: the frozen-feature cache
-(`adapter_features`), the loss module DDP wraps and `train_adapters` itself.
+The job config (`SkinningAdaptersJob`) and the examples (`SkinExamples`) live in `viprig.train.skinning`,
+the steps both adapter stages share in `viprig.train.adapters`. The frozen outputs (point and joint
+stream features of a fixed vertex subset per sample, point features as float16 to halve the cache, the
+`E_vis` tokens of every prompt and repaint, each point's and joint's position in the prompt view and the
+prompt's colour under it) are computed once and cached in ``out/features.pt``.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -15,17 +18,16 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from ..hub import config_to_dict, load_pretrained, save_pretrained
 from ..models.sampling import surface_features
 from ..models.skinning_backbone import SkinningBackbone, kl_loss
 from ..models.skinning_predictor import SkinningPredictor, SkinningPredictorConfig
-from ..models.visual_encoder import VisualEncoder
-from .loop import Dist, barrier, fit, init_distributed, seed_everything_for_job
-from .rigidity_prompts import default_rigidity_prompts, default_view, sharpen_rows
-from .skeleton import _card
-from .skinning import _SEED_MIX, PromptFn, SkinExamples, SkinningAdaptersJob
+from .adapters import feature_stamp, load_frozen, sources
+from .common import cached_features, default_view, fit_and_save, load_skin_samples, sample_seed
+from .loop import Dist, init_distributed, seed_everything_for_job
+from .rigidity_prompts import default_rigidity_prompts, sharpen_rows
+from .skinning import PromptFn, SkinExamples, SkinningAdaptersJob
 
-# ---------------------------------------------------------------------------------------- adapters
+REPAINT_TARGETS = ("truth", "current")
 
 
 class AdapterLoss(nn.Module):
@@ -42,19 +44,24 @@ class AdapterLoss(nn.Module):
         mask: torch.Tensor,  # (B, J)
         target: torch.Tensor,  # (B, N, J)
         prompt: torch.Tensor,  # (B, M, C) cached E_vis tokens
-        point_pos: torch.Tensor | None = None,  # (B, N, 3) (u, v, visible) in the prompt view
-        joint_pos: torch.Tensor | None = None,  # (B, J, 3)
+        point_pos: torch.Tensor | None = None,  # (B, N, pos_dim) (u, v, visible[, rgb]) in the prompt view
+        joint_pos: torch.Tensor | None = None,  # (B, J, pos_dim)
         point_weight: torch.Tensor | None = None,  # (B, N) loss weight of each point
-        image: torch.Tensor | None = None,  # (B, 3, H, W) the prompt images, for map_read
     ) -> torch.Tensor:
-        log_w = self.predictor.match(
-            f_p, f_j, mask, prompt, log=True, point_pos=point_pos, joint_pos=joint_pos, prompt_image=image
-        )
+        log_w = self.predictor.match(f_p, f_j, mask, prompt, log=True, point_pos=point_pos, joint_pos=joint_pos)
         return kl_loss(log_w, target, mask, point_weight)
 
 
 def build_predictor(job: SkinningAdaptersJob, backbone: SkinningBackbone) -> SkinningPredictor:
-    """A predictor around a copy of the trained backbone, frozen, with fresh resampler and adapters."""
+    """A predictor around a copy of the trained backbone, frozen, with fresh resampler and adapters.
+
+    Args:
+        job: the job config (its ``model`` fields but ``backbone``).
+        backbone: the trained backbone; its config replaces ``job.model.backbone``.
+
+    Returns:
+        The predictor, backbone frozen.
+    """
     cfg = SkinningPredictorConfig(**{**vars(job.model), "backbone": backbone.config})
     pred = SkinningPredictor(cfg)
     pred.backbone.load_state_dict(backbone.state_dict())
@@ -66,7 +73,7 @@ def build_predictor(job: SkinningAdaptersJob, backbone: SkinningBackbone) -> Ski
 def adapter_features(
     samples: Sequence,
     backbone: SkinningBackbone,
-    visual: VisualEncoder,
+    visual: nn.Module,
     *,
     num_points: int,
     prompts_per_sample: int,
@@ -74,11 +81,19 @@ def adapter_features(
     repaints_per_sample: int = 0,
     prompt_fn: PromptFn = default_rigidity_prompts,
     view_fn: Callable[[object], object] = default_view,
-    keep_images: bool = False,
 ) -> dict:
     """Frozen outputs computed once per sample: point/joint features, targets, positions and E_vis tokens.
 
-    With ``keep_images`` (``map_read`` models) also the prompt images, ``"images": [(P + R, 3, H, W) uint8]``.
+    Args:
+        samples: see `SkinExamples`.
+        backbone: the frozen backbone.
+        visual: the frozen `VisualEncoder`.
+        num_points: N, the vertex subset cached per sample.
+        prompts_per_sample: P, perturbed ground-truth prompts per sample.
+        seed: the run seed.
+        repaints_per_sample: R, prompts per sample with one region repainted rigid.
+        prompt_fn: ``(sample, view, seeds, repaint_seeds) -> (images, regions)`` (see `PromptFn`).
+        view_fn: ``sample -> View`` the prompts are drawn in.
 
     Returns:
         ``{"f_p": [(N, D) float16], "f_j": [(J, D)], "target": [(N, J)], "point_pos": [(N, 3)],
@@ -90,13 +105,12 @@ def adapter_features(
 
     ex = SkinExamples(samples, num_points, 1, seed)
     keys = ("f_p", "f_j", "target", "point_pos", "joint_pos", "point_rgb", "joint_rgb", "regions", "prompts")
-    keys += ("images",) if keep_images else ()
     out = {k: [] for k in keys}
     P, R = prompts_per_sample, repaints_per_sample
     for i, s in enumerate(tqdm(samples, desc="skinning features and prompts", leave=False)):
         _, verts = ex.vertex_subset(i)
         jb = ex.joint_batch([i])
-        surf = surface_features(s.mesh, backbone.config.shape.num_points, seed * _SEED_MIX + i)
+        surf = surface_features(s.mesh, backbone.config.shape.num_points, sample_seed(seed, i))
         lat = backbone.encode_shape(torch.from_numpy(surf)[None])  # (1, L, D)
         pts = torch.from_numpy(ex.points[i][verts])[None]
         out["f_p"].append(backbone.point_stream(pts, lat)[0].half())
@@ -106,7 +120,7 @@ def adapter_features(
         vpos, jpos = prompt_positions(s.mesh, s.skeleton, view)
         out["point_pos"].append(torch.from_numpy(vpos[verts]))
         out["joint_pos"].append(torch.from_numpy(jpos))
-        base = seed * _SEED_MIX + i * (P + R)
+        base = sample_seed(seed, i * (P + R))
         seeds, repaint_seeds = [base + k for k in range(P)], [base + P + k for k in range(R)]
         images, regions = prompt_fn(s, view, seeds, repaint_seeds)
         regions = np.zeros((R, len(ex.points[i])), bool) if regions is None else np.asarray(regions, bool)
@@ -115,8 +129,6 @@ def adapter_features(
             rgb = np.stack([with_pixels(pos, im)[:, 3:] for im in images])  # (P + R, n, 3)
             out[key].append(torch.from_numpy(rgb).half())
         out["prompts"].append(visual.encode(images))  # (P + R, M, C)
-        if keep_images:
-            out["images"].append((images * 255).round().to(torch.uint8))
     out["prompts"] = torch.stack(out["prompts"])
     return out
 
@@ -142,41 +154,29 @@ def train_adapters(
         view_fn: ``sample -> View`` the prompts are drawn in (default: `default_view`).
 
     Returns:
-        The training summary of `fit` plus ``num_examples``.
+        The training summary of `fit` plus ``num_examples`` and ``prepare_s``.
     """
+    if job.repaint_target not in REPAINT_TARGETS:
+        raise ValueError(f"repaint_target must be one of {REPAINT_TARGETS}; got {job.repaint_target!r}")
     d = d or init_distributed()
     seed_everything_for_job(job.train.seed)
-    backbone = load_pretrained(SkinningBackbone, job.backbone)
-    visual = load_pretrained(VisualEncoder, job.visual).requires_grad_(False)
+    t_prep = time.perf_counter()
+    backbone, visual = load_frozen(job, SkinningBackbone)
     pred = build_predictor(job, backbone)
     if pred.config.vis_dim != visual.dim:
         raise ValueError(f"model.vis_dim={pred.config.vis_dim} but the visual encoder's width is {visual.dim}")
-    cache = Path(job.out) / "features.pt"
-    stamp = {"backbone": str(job.backbone), "visual": str(job.visual), "data": str(job.data), "n": len(samples),
-             "seed": job.train.seed, "prompts": job.prompts_per_sample, "points": job.num_points,
-             "repaints": job.repaints_per_sample, "format": 3}  # fmt: skip
-    reads = pred.config.map_read
-    if reads:
-        stamp["images"] = True  # older caches (no key) hold no images
-    if d.main:
-        cached = torch.load(cache, weights_only=False) if cache.is_file() else None
-        if cached is None or cached["stamp"] != stamp:
-            feats = adapter_features(
-                samples, backbone, visual, num_points=job.num_points, prompts_per_sample=job.prompts_per_sample,
-                seed=job.train.seed, repaints_per_sample=job.repaints_per_sample, prompt_fn=prompt_fn, view_fn=view_fn,
-                keep_images=reads,
-            )  # fmt: skip
-            cache.parent.mkdir(parents=True, exist_ok=True)
-            torch.save({"stamp": stamp, **feats}, cache)
-    barrier(d)
-    feats = torch.load(cache, weights_only=False)
-    P, R = job.prompts_per_sample, job.repaints_per_sample
+    P, R, N = job.prompts_per_sample, job.repaints_per_sample, job.num_points
+    stamp = feature_stamp(job, len(samples), points=N, repaints=R, format=3)
+    feats = cached_features(
+        Path(job.out) / "features.pt", stamp,
+        lambda: adapter_features(
+            samples, backbone, visual, num_points=N, prompts_per_sample=P, seed=job.train.seed,
+            repaints_per_sample=R, prompt_fn=prompt_fn, view_fn=view_fn,
+        ),
+        d,
+    )  # fmt: skip
     spatial, pixel_read = pred.config.spatial, pred.config.pixel_read
-
-    N = job.num_points
     n_step = job.points_per_step if 0 < job.points_per_step < N else N
-    if job.repaint_target not in ("truth", "current"):
-        raise ValueError(f"repaint_target must be 'truth' or 'current'; got {job.repaint_target!r}")
     owners: dict[int, torch.Tensor] = {}
 
     def owner(s: int) -> torch.Tensor | None:
@@ -228,19 +228,14 @@ def train_adapters(
             batch["joint_pos"] = joint_pos
         if job.repaint_weight != 1.0:
             batch["point_weight"] = weight
-        if reads:
-            batch["image"] = torch.stack([feats["images"][s][k] for s, k in picks]).float() / 255.0
         return batch
 
-    n = len(samples) * (P + R)
-    summary = fit(
-        AdapterLoss(pred), pred.trainable_parameters(), make_batch, n, job.train, job.out, d=d, resume=resume,
-        job=config_to_dict(job),
+    return fit_and_save(
+        job, AdapterLoss(pred), pred.trainable_parameters(), make_batch, len(samples) * (P + R), pred, pred.config,
+        d=d, resume=resume, prepare_s=time.perf_counter() - t_prep, card=sources(job, variant=pred.config.variant),
     )  # fmt: skip
-    summary["num_examples"] = n
-    if d.main:
-        card = _card(job, summary, n)
-        card["sources"] = {"backbone": job.backbone, "visual_encoder": job.visual, "variant": pred.config.variant}
-        save_pretrained(pred.cpu(), pred.config, job.out, card)
-    barrier(d)
-    return summary
+
+
+def run(job: SkinningAdaptersJob, *, resume: bool = False) -> dict:
+    """The ``skinning-adapters`` job: read ``job.data`` and train (see `train_adapters`)."""
+    return train_adapters(job, load_skin_samples(job.data, job.split, job.max_samples), resume=resume)

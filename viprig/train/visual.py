@@ -8,7 +8,6 @@ the masked patches, normalized per patch as in MAE. Only the encoder is saved; i
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -18,17 +17,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..hub import config_to_dict, save_pretrained
 from ..models.visual_encoder import PixelDecoder, VisualEncoder, VisualEncoderConfig, patchify
-from .loop import Dist, TrainConfig, barrier, fit, init_distributed, job_config, seed_everything_for_job
-from .skeleton import _card, image_tensor, load_synth
+from .common import cached_features, default_view, fit_and_save, image_tensor, load_synth, sample_seed
+from .loop import Dist, TrainConfig, init_distributed, seed_everything_for_job
 
 ImagesFn = Callable[[object, int], torch.Tensor]  # (sample, seed) -> (K, 3, H, W) float in [0, 1]
 
 
 @dataclass
 class VisualEncoderJob:
-    """``python -m viprig.train visual-encoder``.
+    """``python -m viprig.train visual-encoder``; the defaults train the shipped `E_vis` (800 steps, 300 samples).
 
     Attributes:
         model: the embedded encoder's sizes (backend must be ``embedded``).
@@ -36,18 +34,18 @@ class VisualEncoderJob:
         data: SynthRig folder.
         out: output folder.
         split: data split.
-        max_samples: use only the first n samples (0: all).
+        max_samples: use only the first n samples (0: all); every rigidity style is a sample here.
         mask_ratio: fraction of patches masked per image.
         decoder_depth: transformer layers of the pixel decoder.
         norm_pix: predict per-patch normalized pixels (MAE's better target).
     """
 
     model: VisualEncoderConfig = field(default_factory=VisualEncoderConfig)
-    train: TrainConfig = field(default_factory=lambda: TrainConfig(lr=5e-4, batch_size=16))
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(steps=800, lr=5e-4, batch_size=16))
     data: str = "data/synthrig"
     out: str = "runs/visual-encoder"
     split: str = "train"
-    max_samples: int = 0
+    max_samples: int = 300
     mask_ratio: float = 0.6
     decoder_depth: int = 1
     norm_pix: bool = True
@@ -57,10 +55,9 @@ def default_images(sample, seed: int) -> torch.Tensor:
     """A sample's shaded rendering plus its perturbed skeletal and rigidity prompts, in its selected view."""
     from ..prompts import rigidity_prompt, skeleton_prompt
     from ..render import render_buffers
-    from ..view import select_view
 
     mesh = sample.mesh
-    view, _ = select_view(mesh, sample.skeleton)
+    view = default_view(sample)
     buf = render_buffers(mesh, view)  # one rendering under all three images
     skel = skeleton_prompt(mesh, sample.skeleton, view, seed, buffers=buf)
     rig = rigidity_prompt(mesh, sample.weights, view, seed, buffers=buf)
@@ -129,20 +126,17 @@ def train_visual(
     t_prep = time.perf_counter()
     encoder = VisualEncoder(job.model)
     decoder = PixelDecoder(dim=encoder.dim, patch_size=encoder.patch_size, depth=job.decoder_depth)
-    cache = Path(job.out) / "images.pt"
     stamp = {"data": str(job.data), "n": len(samples), "seed": job.train.seed, "size": job.model.image_size}
-    if d.main:
-        cached = torch.load(cache, weights_only=False) if cache.is_file() else None
-        if cached is None or cached["stamp"] != stamp:
-            imgs = []
-            for i, s in enumerate(samples):
-                x = images_fn(s, job.train.seed * 1_000_003 + i)
-                x = encoder.preprocess(x) * encoder.std + encoder.mean  # resize once, back to [0, 1]
-                imgs.append((x.clamp(0, 1) * 255).round().to(torch.uint8))
-            cache.parent.mkdir(parents=True, exist_ok=True)
-            torch.save({"stamp": stamp, "images": torch.cat(imgs)}, cache)
-    barrier(d)
-    images = torch.load(cache, weights_only=False)["images"]  # (S·K, 3, S, S) uint8
+
+    def render() -> dict:
+        imgs = []
+        for i, s in enumerate(samples):
+            x = images_fn(s, sample_seed(job.train.seed, i))
+            x = encoder.preprocess(x) * encoder.std + encoder.mean  # resize once, back to [0, 1]
+            imgs.append((x.clamp(0, 1) * 255).round().to(torch.uint8))
+        return {"images": torch.cat(imgs)}
+
+    images = cached_features(Path(job.out) / "images.pt", stamp, render, d)["images"]  # (S·K, 3, S, S) uint8
     num_patches = encoder.grid**2
     prepare_s = time.perf_counter() - t_prep
 
@@ -153,22 +147,15 @@ def train_visual(
         }
 
     module = MaskedImageLoss(encoder, decoder, job.norm_pix)
-    summary = fit(
-        module, list(module.parameters()), make_batch, len(images), job.train, job.out,
-        d=d, resume=resume, job=config_to_dict(job),
+    card = {"pretraining": {"objective": "masked-image reconstruction", "mask_ratio": job.mask_ratio}}
+    return fit_and_save(
+        job, module, list(module.parameters()), make_batch, len(images), encoder, job.model, d=d, resume=resume,
+        prepare_s=prepare_s, card=card,
     )  # fmt: skip
-    summary.update(num_examples=len(images), prepare_s=prepare_s)
-    if d.main:
-        card = _card(job, summary, len(images))
-        card["pretraining"] = {"objective": "masked-image reconstruction", "mask_ratio": job.mask_ratio}
-        save_pretrained(encoder.cpu(), job.model, job.out, card)
-    barrier(d)
-    return summary
 
 
-def main(job: str, args: argparse.Namespace) -> dict:
-    """CLI entry for ``visual-encoder``."""
-    cfg = job_config(VisualEncoderJob, args.config, args.set or (), data=args.data, out=args.out)
+def run(job: VisualEncoderJob, *, resume: bool = False) -> dict:
+    """The ``visual-encoder`` job: read ``job.data`` and train (see `train_visual`)."""
     # every rigidity style is a different prompt image, so keep them all
-    samples = load_synth(cfg.data, cfg.split, cfg.max_samples, one_per_variant=False)
-    return train_visual(cfg, samples, resume=args.resume)
+    samples = load_synth(job.data, job.split, job.max_samples, one_per_variant=False)
+    return train_visual(job, samples, resume=resume)
