@@ -51,7 +51,7 @@ def _no_progress(fraction: float, message: str) -> None:
 class PipelineConfig:
     """How the `Rigger` uses its models: inference options, nothing that changes a weight.
 
-    Saved as ``pipeline.json`` beside the model folders (`save_pipeline_config`); the defaults are the
+    Saved as ``pipeline.json`` beside the model folders (`viprig.hub.save_config_file`); the defaults are the
     shipped settings.
 
     Attributes:
