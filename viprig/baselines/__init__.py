@@ -5,6 +5,7 @@ its children; a leaf owns its point), rows summing to 1.
 """
 
 from .bone_heat import bone_heat_weights
+from .geodesic_prior import geodesic_prior, prior_weights
 from .gvb import gvb_weights
 
-__all__ = ["bone_heat_weights", "gvb_weights"]
+__all__ = ["bone_heat_weights", "geodesic_prior", "gvb_weights", "prior_weights"]
