@@ -26,6 +26,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from .report import record, record_rows  # noqa: E402
 
+REAL_VAL = "real-train val (unseen packs)"  # ../shared/real-rigs-train split "val": never trained or tuned on
 FUSIONS = ("prefix", "ca4", "ca2", "full", "spatial", "sketch_read")
 INJECTIONS = ("explicit", "no_point", "no_joint", "full", "pixel", "explicit_pixel", "sharp_repaints")
 LABELS = {  # our deviations from the paper (retired ones, with the runs that measured them: docs/DEVIATIONS.md)
@@ -52,17 +53,29 @@ def _load_variants(root: Path, stage: str, names: tuple[str, ...]):
 
 
 def _splits(args) -> dict:
-    from .cases import real_cases, synth_cases
+    from .cases import real_cases, real_train_cases, synth_cases
 
     out = {
         "SynthRig test": synth_cases("test", args.n_test),
         "zero-shot families": synth_cases("zeroshot", args.n_zeroshot),
         "real artist rigs": real_cases(),
+        REAL_VAL: real_train_cases("val"),
     }
     for cases in out.values():
         for c in cases:
             c.prepare()
     return out
+
+
+def _with_kinds(module, methods: dict, splits: dict) -> dict:
+    """One table per split, and for splits of real rigs a per-kind table beside it (same runs, regrouped)."""
+    tables = {}
+    for name, cases in splits.items():
+        results = module.evaluate(methods, cases, name)
+        tables[name] = module.table(results)
+        if any(c.kind for c in cases):
+            tables[f"{name}, per kind"] = module.kind_table(results)
+    return tables
 
 
 def run_skeleton(args, splits) -> None:
@@ -106,7 +119,7 @@ def run_skeleton(args, splits) -> None:
         methods = {k: m for k, m in methods.items() if any(o in k for o in args.only)}
         if not methods:
             raise SystemExit(f"no skeleton row matches --only {args.only}")
-    tables = {name: sk.table(sk.evaluate(methods, cases, name)) for name, cases in splits.items()}
+    tables = _with_kinds(sk, methods, splits)
     if args.only:
         record_rows("skeleton", tables)
     else:
@@ -115,7 +128,7 @@ def run_skeleton(args, splits) -> None:
 
 def run_skinning(args, splits) -> None:
     from .. import load
-    from ..baselines import bone_heat_weights, gvb_weights
+    from ..baselines import bone_heat_weights, geodesic_prior, gvb_weights, prior_weights
     from ..models.skinning_predictor import VARIANTS
     from ..pipeline import Rigger
     from . import skinning as skn
@@ -128,6 +141,9 @@ def run_skinning(args, splits) -> None:
     methods = {
         "bone heat (Pinocchio)": lambda c: bone_heat_weights(c.mesh.vertices, c.mesh.faces, c.skeleton),
         "geodesic voxel binding": lambda c: gvb_weights(c.mesh.vertices, c.mesh.faces, c.skeleton),
+        "volumetric geodesic prior alone (softmax)": lambda c: prior_weights(
+            geodesic_prior(c.mesh.vertices, c.mesh.faces, c.skeleton)
+        ),
         "backbone alone (Puppeteer-style, no prompt)": lambda c: backbone_only.predict_skinning(c.mesh, c.skeleton),
     }
     riggers = {}
@@ -148,7 +164,7 @@ def run_skinning(args, splits) -> None:
         methods[label if label.startswith("backbone") else f"ViP-Rig {label}"] = lambda c, r=r: r.predict_skinning(
             c.mesh, c.skeleton, c.rigidity_prompt, c.view
         )
-    tables = {name: skn.table(skn.evaluate(methods, cases, name)) for name, cases in splits.items()}
+    tables = _with_kinds(skn, methods, splits)
     rows = []
     for name, r in riggers.items():
         loc = skn.edit_locality(

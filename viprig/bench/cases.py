@@ -17,6 +17,11 @@ from PIL import Image
 from ..skeleton import Skeleton
 
 REAL_RIGS = Path(__file__).resolve().parents[3] / "shared" / "real-rigs" / "raw"
+# the 21 test rigs' free-text kinds → the five kinds of real-rigs-train (first match wins: a robot humanoid is a robot)
+KIND_WORDS = (
+    ("robot", "robot"), ("humanoid", "humanoid"), ("quadruped", "quadruped"), ("fish", "fish"),
+    ("marine", "fish"), ("creature", "creature"), ("dinosaur", "creature"), ("limbless", "creature"),
+)  # fmt: skip
 
 
 @dataclass
@@ -30,6 +35,7 @@ class Case:
     variants: list[Skeleton]  # every valid rig of this mesh (the target included) — for prompt-following
     target: int  # index of ``skeleton`` in ``variants``
     view: object = None
+    kind: str = ""  # humanoid / quadruped / creature / fish / robot (or "other") for real rigs; "" for SynthRig
     _skeleton_prompt: Image.Image | None = None
     _rigidity_prompt: Image.Image | None = None
 
@@ -72,13 +78,42 @@ def synth_cases(split: str, n: int, *, style: int = 0) -> list[Case]:
     return cases
 
 
+def test_rig_kind(label: str) -> str:
+    """One of the five real-rig kinds for a free-text kind of ``../shared/real-rigs/manifest.json`` ("other")."""
+    label = label.lower()
+    return next((kind for word, kind in KIND_WORDS if word in label), "other")
+
+
+def _test_rig_kinds() -> dict[str, str]:
+    """File path (relative to ``raw/``) → kind, from the test set's manifest (empty when it is missing)."""
+    import json
+
+    path = REAL_RIGS.parent / "manifest.json"
+    if not path.is_file():
+        return {}
+    return {e["file"]: test_rig_kind(e.get("kind", "")) for e in json.loads(path.read_text())}
+
+
 def real_cases(limit: int | None = None) -> list[Case]:
-    """Every rig in ``../shared/real-rigs/raw`` (one valid rig each, so no prompt-following)."""
+    """Every rig in ``../shared/real-rigs/raw`` (one valid rig each, so no prompt-following), with its kind."""
     from ..rig_io import load_rig
 
+    kinds = _test_rig_kinds()
     paths = sorted([p for p in REAL_RIGS.glob("*.glb")] + [p for p in REAL_RIGS.glob("*/*.gltf")])
     cases = []
     for p in paths[:limit]:
         rig = load_rig(p)
-        cases.append(Case(p.stem, rig.mesh, rig.skeleton, rig.weights, [rig.skeleton], 0))
+        kind = kinds.get(p.relative_to(REAL_RIGS).as_posix(), "other")
+        cases.append(Case(p.stem, rig.mesh, rig.skeleton, rig.weights, [rig.skeleton], 0, kind=kind))
     return cases
+
+
+def real_train_cases(split: str = "val", limit: int | None = None) -> list[Case]:
+    """The rigs of one split of ``../shared/real-rigs-train`` (`viprig.real_rigs`), with their kinds.
+
+    ``val`` holds whole packs whose skeleton templates train never has: it measures transfer to unseen rigs.
+    """
+    from ..real_rigs import load_real_rigs
+
+    rigs = load_real_rigs(split=split, limit=limit)
+    return [Case(r.name, r.mesh, r.skeleton, r.weights, [r.skeleton], 0, kind=r.kind) for r in rigs]

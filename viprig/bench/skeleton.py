@@ -12,6 +12,7 @@ from .. import metrics
 from ..errors import RigError
 from ..skeleton import Skeleton
 from .cases import Case
+from .skinning import by_kind
 
 Method = Callable[[Case], Skeleton]
 
@@ -20,7 +21,8 @@ def evaluate(methods: dict[str, Method], cases: list[Case], desc: str) -> dict[s
     """Run every method on every case. Failures (RigError) are counted, never dropped silently.
 
     Returns:
-        ``{method: {"j2j","j2b","b2b","n","failures","follow","seconds"}}`` (CDs in percent).
+        ``{method: {"j2j","j2b","b2b","n","failures","follow","seconds"}}`` (CDs in percent), plus ``by_kind``
+        (``{kind: aggregate}``) when the cases carry kinds (real rigs).
     """
     out = {}
     for name, fn in methods.items():
@@ -36,6 +38,8 @@ def evaluate(methods: dict[str, Method], cases: list[Case], desc: str) -> dict[s
             if len(case.variants) > 1:
                 follow.append(metrics.prompt_following(pred, case.variants, case.target))
         agg = metrics.aggregate(results)
+        if any(c.kind for c in cases):
+            agg["by_kind"] = by_kind(results, cases)
         agg["follow"] = 100.0 * sum(follow) / len(follow) if follow else None
         agg["seconds"] = (time.perf_counter() - t0) / max(len(cases), 1)
         out[name] = agg
@@ -50,6 +54,18 @@ def table(results: dict[str, dict]) -> dict:
     ]
     cols = ["method", "CD-J2J %", "CD-J2B %", "CD-B2B %", "failures", "n", "prompt-following %", "s / mesh"]
     return {"columns": cols, "rows": rows}
+
+
+def kind_table(results: dict[str, dict]) -> dict:
+    """Rows per (kind, method), methods side by side within a kind, from `evaluate`'s ``by_kind``."""
+    kinds = sorted({k for r in results.values() for k in r.get("by_kind", {})})
+    rows = [
+        [k, m, a.get("j2j"), a.get("j2b"), a.get("b2b"), a["failures"], a["n"]]
+        for k in kinds
+        for m, r in results.items()
+        if (a := r.get("by_kind", {}).get(k)) is not None
+    ]
+    return {"columns": ["kind", "method", "CD-J2J %", "CD-J2B %", "CD-B2B %", "failures", "n"], "rows": rows}
 
 
 def backbone_with_guidance(model):

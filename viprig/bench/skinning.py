@@ -15,8 +15,26 @@ from .cases import Case
 Method = Callable[[Case], np.ndarray]
 
 
+def by_kind(results: list, cases: list[Case]) -> dict[str, dict]:
+    """`metrics.aggregate` of per-case results grouped by ``case.kind`` (empty when no case has a kind)."""
+    kinds = sorted({c.kind for c in cases if c.kind})
+    return {k: metrics.aggregate([r for r, c in zip(results, cases) if c.kind == k]) for k in kinds}
+
+
+def kind_table(results: dict[str, dict]) -> dict:
+    """Rows per (kind, method), methods side by side within a kind, from `evaluate`'s ``by_kind``."""
+    kinds = sorted({k for r in results.values() for k in r.get("by_kind", {})})
+    rows = [
+        [k, m, a.get("precision"), a.get("recall"), a.get("l1"), a["failures"], a["n"]]
+        for k in kinds
+        for m, r in results.items()
+        if (a := r.get("by_kind", {}).get(k)) is not None
+    ]
+    return {"columns": ["kind", "method", "precision", "recall", "L1", "failures", "n"], "rows": rows}
+
+
 def evaluate(methods: dict[str, Method], cases: list[Case], desc: str) -> dict[str, dict]:
-    """Precision / recall / L1 of every method on every case (failures counted)."""
+    """Precision / recall / L1 of every method on every case (failures counted), and per kind (``by_kind``)."""
     out = {}
     for name, fn in methods.items():
         results, t0 = [], time.perf_counter()
@@ -26,6 +44,8 @@ def evaluate(methods: dict[str, Method], cases: list[Case], desc: str) -> dict[s
             except RigError:
                 results.append(None)
         agg = metrics.aggregate(results)
+        if any(c.kind for c in cases):
+            agg["by_kind"] = by_kind(results, cases)
         agg["seconds"] = (time.perf_counter() - t0) / max(len(cases), 1)
         out[name] = agg
     return out
