@@ -6,33 +6,13 @@ import time
 
 import numpy as np
 import pytest
+from _toy import tube
 
 from viprig.baselines import bone_heat_weights, gvb_weights
 from viprig.baselines.bone_heat import joint_segments
 from viprig.skeleton import Skeleton
 
 BASELINES = [bone_heat_weights, gvb_weights]
-
-
-def tube(n_rings: int = 41, n_sides: int = 24, radius: float = 0.15, y0: float = -1.0, y1: float = 1.0):
-    """A closed tube along y: rings of vertices, quads split in two, capped by a fan at each end."""
-    ys = np.linspace(y0, y1, n_rings)
-    th = np.linspace(0, 2 * np.pi, n_sides, endpoint=False)
-    ring = np.stack([radius * np.cos(th), np.zeros_like(th), radius * np.sin(th)], 1)
-    V = np.concatenate([ring + [0, y, 0] for y in ys] + [[[0, y0, 0], [0, y1, 0]]])
-    i, k = np.meshgrid(np.arange(n_rings - 1), np.arange(n_sides), indexing="ij")
-    a = (i * n_sides + k).ravel()
-    b = (i * n_sides + (k + 1) % n_sides).ravel()
-    quads = np.concatenate([np.stack([a, a + n_sides, b], 1), np.stack([b, a + n_sides, b + n_sides], 1)])
-    bot, top, last = len(V) - 2, len(V) - 1, (n_rings - 1) * n_sides
-    kk = np.arange(n_sides)
-    caps = np.concatenate(
-        [
-            np.stack([np.full(n_sides, bot), kk, (kk + 1) % n_sides], 1),
-            np.stack([np.full(n_sides, top), last + (kk + 1) % n_sides, last + kk], 1),
-        ]
-    )
-    return V, np.concatenate([quads, caps])
 
 
 TWO_BONES = Skeleton(np.array([[0, -0.8, 0], [0, 0, 0], [0, 0.8, 0]]), np.array([-1, 0, 1]))

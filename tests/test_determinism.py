@@ -51,14 +51,8 @@ elif mode == "prompts":
     result["rigidity"] = digest(viprig.rigidity_prompt(rig.mesh, rig.weights, view, perturb=7).tobytes())
     result["view"] = viprig.select_view(rig.mesh)[0].name
 elif mode == "rig":
-    mesh = viprig.load_mesh(src)
-    rigger = viprig.load()
-    try:
-        rig = rigger.rig(mesh, seed=3)
-    except viprig.RigError as exc:
-        result["skipped"] = str(exc)
-    else:
-        result["glb"] = digest(open(rig.export_glb(out), "rb").read())
+    rig = viprig.load().rig(viprig.load_mesh(src), seed=3)
+    result["glb"] = digest(open(rig.export_glb(out), "rb").read())
 print(json.dumps(result))
 """
 
@@ -74,6 +68,7 @@ def run_twice(tmp_path: Path, mode: str, src: Path) -> list[dict]:
     results = []
     for k in range(2):
         env = {**os.environ, "PYTHONHASHSEED": str(k + 1), "PYTHONPATH": str(REPO), "PYOPENGL_PLATFORM": "egl"}
+        env["MKL_CBWR"] = "AVX2,STRICT"  # bitwise-stable MKL, as for the `exact` tests (conftest.py)
         proc = subprocess.run(
             [sys.executable, str(script), mode, str(src), str(tmp_path / f"out{k}.glb")],
             capture_output=True,
@@ -85,6 +80,18 @@ def run_twice(tmp_path: Path, mode: str, src: Path) -> list[dict]:
         assert proc.returncode == 0, proc.stderr[-2000:]
         results.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     return results
+
+
+def rigger_with_skeleton_weights() -> viprig.Rigger:
+    """The default rigger; skips only when its skeleton weights are not installed (a checkout without assets).
+
+    Without them auto rig has nothing to run and refuses with a `RigError` by design; any other `RigError`
+    on the rig path is a regression and must fail the test, so the tests call the pipeline unguarded.
+    """
+    rigger = viprig.load()
+    if rigger.skeleton_model is None:
+        pytest.skip("no skeleton weights in assets/checkpoints, so there is no auto rig to repeat")
+    return rigger
 
 
 # -------------------------------------------------------------------------------------------- in-process
@@ -129,13 +136,9 @@ def test_fuzz_is_deterministic_per_seed(tmp_path):
     assert (a.tried, a.accepted, a.rig_errors, a.messages) == (b.tried, b.accepted, b.rig_errors, b.messages)
 
 
+@pytest.mark.exact
 def test_whole_rig_path_in_process(tmp_path):
-    mesh = viprig.load_mesh(EXAMPLE)
-    rigger = viprig.load()
-    try:
-        first = rigger.rig(mesh, seed=3)
-    except RigError as exc:
-        pytest.skip(f"pipeline has no models yet: {exc}")
+    first = rigger_with_skeleton_weights().rig(viprig.load_mesh(EXAMPLE), seed=3)  # any RigError here fails
     second = viprig.load().rig(viprig.load_mesh(EXAMPLE), seed=3)
     assert sha(first.export_glb(tmp_path / "a.glb")) == sha(second.export_glb(tmp_path / "b.glb"))
 
@@ -155,13 +158,8 @@ def test_prompts_identical_across_processes(tmp_path):
 
 @pytest.mark.slow
 def test_whole_rig_path_identical_across_processes(tmp_path):
-    try:  # cheap probe first: two interpreters only to learn that no models are installed would waste 20 s
-        viprig.load().generate_skeleton(viprig.load_mesh(EXAMPLE), view=viprig.View.canonical("front"), seed=3)
-    except RigError as exc:
-        pytest.skip(f"pipeline has no models yet: {exc}")
+    rigger_with_skeleton_weights()  # here, not in the two interpreters: their failure would read as a bug
     a, b = run_twice(tmp_path, "rig", EXAMPLE)
-    if "skipped" in a:
-        pytest.skip(f"pipeline has no models yet: {a['skipped']}")
     assert a["glb"] == b["glb"]
 
 
