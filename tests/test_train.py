@@ -7,57 +7,22 @@ import os
 import subprocess
 import sys
 import textwrap
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-import trimesh
-
+from _tiny_train import fake_samples, tiny_backbone_config, tiny_train
 from viprig.hub import config_to_dict, load_pretrained, save_pretrained
-from viprig.models.shape_encoder import ShapeEncoderConfig
-from viprig.models.skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig
+from viprig.models.skeleton_backbone import SkeletonBackbone
 from viprig.models.skeleton_generator import SkeletonGenerator
 from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
-from viprig.skeleton import Skeleton
-from viprig.train.loop import TrainConfig, batch_indices, job_config
+from viprig.train.loop import batch_indices, job_config
 from viprig.train.skeleton import SkeletonAdaptersJob, SkeletonBackboneJob, train_adapters, train_backbone
 from viprig.train.visual import VisualEncoderJob, random_masks, train_visual
 
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parents[1]
-
-
-@dataclass
-class FakeSample:
-    """Stand-in for a SynthRig sample: a capsule with a random chain-and-branch skeleton."""
-
-    mesh: trimesh.Trimesh
-    skeleton: Skeleton
-    weights: np.ndarray
-
-
-def fake_samples(n: int = 4) -> list[FakeSample]:
-    rng = np.random.default_rng(0)
-    out = []
-    for i in range(n):
-        mesh = trimesh.creation.capsule(height=1.0 + 0.1 * i, radius=0.3, count=[8, 8])
-        J = 3 + i
-        joints = rng.uniform(-0.8, 0.8, (J, 3))
-        parents = np.array([-1] + [int(rng.integers(0, j)) for j in range(1, J)])
-        w = rng.random((len(mesh.vertices), J))
-        out.append(FakeSample(mesh, Skeleton(joints, parents), w / w.sum(1, keepdims=True)))
-    return out
-
-
-def tiny_backbone_config() -> SkeletonBackboneConfig:
-    shape = ShapeEncoderConfig(num_points=64, num_latents=8, dim=16, depth=1, heads=2, num_freqs=4)
-    return SkeletonBackboneConfig(shape=shape, dim=32, depth=2, heads=2, max_tokens=64)
-
-
-def tiny_train(steps: int = 3, **kw) -> TrainConfig:
-    return TrainConfig(**{"steps": steps, "batch_size": 2, "log_every": 1, "ckpt_every": 2, "progress": False, **kw})
 
 
 def tiny_visual_config() -> VisualEncoderConfig:
@@ -86,6 +51,7 @@ def test_job_config_overrides(tmp_path):
         job_config(SkeletonBackboneJob, None, ["train.nope=1"])
 
 
+@pytest.mark.exact
 def test_backbone_job_writes_model_log_and_resumes_exactly(tmp_path):
     samples = fake_samples()
     full = SkeletonBackboneJob(model=tiny_backbone_config(), train=tiny_train(4), out=str(tmp_path / "a"))
@@ -223,7 +189,7 @@ DDP_SCRIPT = """
 import sys, torch
 sys.path.insert(0, {tests!r}); sys.path.insert(0, {repo!r})
 torch.set_num_threads(1)
-from test_train import fake_samples, tiny_backbone_config, tiny_train
+from _tiny_train import fake_samples, tiny_backbone_config, tiny_train
 from viprig.train.skeleton import SkeletonBackboneJob, train_backbone
 job = SkeletonBackboneJob(model=tiny_backbone_config(), train=tiny_train(2), out={out!r})
 s = train_backbone(job, fake_samples())
