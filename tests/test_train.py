@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 from _tiny_train import fake_samples, tiny_backbone_config, tiny_train
+
 from viprig.hub import config_to_dict, load_pretrained, save_pretrained
 from viprig.models.skeleton_backbone import SkeletonBackbone
 from viprig.models.skeleton_generator import SkeletonGenerator
