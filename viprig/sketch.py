@@ -211,10 +211,7 @@ def sketch_guide(
     """The drawn joints, lifted into the mesh, as a `SketchGuide` for sketch-guided decoding.
 
     Args:
-        mesh: the mesh in the model frame.
-        sketch: a `viprig.prompts.SkeletonSketch`, or a skeleton prompt image (read here, in ``view``).
-        view: the view a prompt image was drawn in (a `SkeletonSketch` carries its own).
-        buffers: the view's `render_buffers`, when the caller has them already.
+        mesh, sketch, view, buffers: as for `sketch_skeleton`, which lifts the joints.
         **options: `SketchGuide` keywords (``sigma_uv``, ``sigma_depth``, ``eps``, …).
 
     Returns:

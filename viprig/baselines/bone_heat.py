@@ -96,6 +96,26 @@ def joint_distances(points: np.ndarray, skeleton, *, leaf_tip: float = 0.25) -> 
     return dist, seg
 
 
+def mesh_arrays(vertices: np.ndarray, faces: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh as a baseline reads it: float64 vertices and int64 faces, both C-contiguous (libigl wants that).
+
+    Args:
+        vertices: (V, 3) positions; faces: (F, 3) triangle indices.
+        method: the baseline's name, for the error message.
+
+    Returns:
+        ``(V, F)``.
+
+    Raises:
+        RigError: when the mesh has no faces (both baselines work on the surface).
+    """
+    V = np.ascontiguousarray(vertices, dtype=np.float64)
+    F = np.ascontiguousarray(faces, dtype=np.int64)
+    if len(F) == 0:
+        raise RigError(f"{method} needs a triangle mesh; the mesh has no faces.")
+    return V, F
+
+
 def _vertex_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Outward area-weighted vertex normals (V, 3) and full one-ring areas (V,).
 
@@ -141,11 +161,8 @@ def bone_heat_weights(vertices: np.ndarray, faces: np.ndarray, skeleton, *, leaf
     """
     import robust_laplacian
 
-    V = np.ascontiguousarray(vertices, dtype=np.float64)
-    F = np.asarray(faces, dtype=np.int64)
+    V, F = mesh_arrays(vertices, faces, "Bone heat")
     J = skeleton.num_joints
-    if len(F) == 0:
-        raise RigError("Bone heat needs a triangle mesh; the mesh has no faces.")
     if J == 1:
         return np.ones((len(V), 1), np.float32)
     a, b, owner = joint_segments(skeleton, leaf_tip=leaf_tip)

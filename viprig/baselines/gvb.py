@@ -22,7 +22,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from ..errors import RigError
-from .bone_heat import joint_distances, joint_segments
+from .bone_heat import joint_distances, joint_segments, mesh_arrays
 
 _OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) > (0, 0, 0)])
 
@@ -97,11 +97,8 @@ def gvb_weights(
     Raises:
         RigError: when the mesh has no faces or no extent.
     """
-    V = np.ascontiguousarray(vertices, dtype=np.float64)
-    F = np.ascontiguousarray(faces, dtype=np.int64)
+    V, F = mesh_arrays(vertices, faces, "GVB")
     J = skeleton.num_joints
-    if len(F) == 0:
-        raise RigError("GVB needs a triangle mesh; the mesh has no faces.")
     if J == 1:
         return np.ones((len(V), 1), np.float32)
     origin, h, shape, volume = _volume_voxels(V, F, resolution)

@@ -11,6 +11,9 @@ from .report import record
 
 _SKEL = ["method", "Art J2J %", "Art J2B %", "Art B2B %", "MR J2J %", "MR J2B %", "MR B2B %"]
 _SKIN = ["method", "Art P %", "Art R %", "Art L1", "MR P %", "MR R %", "MR L1"]
+# the full ViP-Rig model: its row in the comparison tables is the "Full" row of the ablations
+_OURS_SKEL = [2.442, 1.825, 1.558, 3.281, 2.312, 1.916]
+_OURS_SKIN = [88.3, 76.6, 0.309, 80.9, 81.9, 0.421]
 
 TABLES = {
     "Table 1 — skeleton generation (paper; Art = Articulation-XL2.0, MR = ModelsResource)": {
@@ -21,7 +24,7 @@ TABLES = {
             ["UniRig", 3.232, 2.540, 2.124, 3.797, 2.888, 2.437],
             ["Magic-spatial", 3.041, 2.479, 2.099, 3.920, 3.138, 2.712],
             ["Puppeteer", 2.926, 2.193, 1.841, 3.760, 2.745, 2.189],
-            ["ViP-Rig", 2.442, 1.825, 1.558, 3.281, 2.312, 1.916],
+            ["ViP-Rig", *_OURS_SKEL],
         ],
     },
     "Table 2 — skinning (paper)": {
@@ -32,7 +35,7 @@ TABLES = {
             ["MagicArti.", 74.6, 71.3, 0.451, 68.1, 80.7, 0.642],
             ["UniRig", 78.7, 52.9, 0.790, 72.3, 68.6, 0.703],
             ["Puppeteer", 87.6, 74.0, 0.335, 79.7, 81.6, 0.443],
-            ["ViP-Rig", 88.3, 76.6, 0.309, 80.9, 81.9, 0.421],
+            ["ViP-Rig", *_OURS_SKIN],
         ],
     },
     "Table 3 — skeleton fusion ablation (paper)": {
@@ -41,7 +44,7 @@ TABLES = {
             ["Prefix", 3.521, 2.813, 2.596, 3.825, 3.020, 2.571],
             ["CA-4", 3.017, 2.154, 1.901, 3.541, 2.601, 2.112],
             ["CA-2", 2.653, 1.915, 1.672, 3.401, 2.392, 2.053],
-            ["Full", 2.442, 1.825, 1.558, 3.281, 2.312, 1.916],
+            ["Full", *_OURS_SKEL],
         ],
     },
     "Table 4 — skinning injection ablation (paper)": {
@@ -50,7 +53,7 @@ TABLES = {
             ["Explicit", 86.1, 76.0, 0.331, 79.4, 81.6, 0.439],
             ["w/o point", 86.9, 75.8, 0.323, 80.0, 81.5, 0.435],
             ["w/o joint", 87.5, 76.1, 0.314, 80.3, 81.4, 0.430],
-            ["Full", 88.3, 76.6, 0.309, 80.9, 81.9, 0.421],
+            ["Full", *_OURS_SKIN],
         ],
     },
 }
