@@ -10,51 +10,16 @@ from pathlib import Path
 import numpy as np
 import pygltflib
 import pytest
-import trimesh
+from _toy import bent_cylinder_rig
 
 from viprig.export import PREVIEW_DEGREES, export_glb, top4_influences
-from viprig.mesh import prepare_mesh
 from viprig.rig import Rig
 from viprig.rig_io import load_rig
-from viprig.skeleton import Skeleton
 
 REPO = Path(__file__).resolve().parents[1]
 VALIDATOR = REPO / "tools" / "validate_gltf.mjs"
 BLENDER_CHECK = REPO / "tools" / "blender_check.py"
 HAVE_VALIDATOR = (REPO / "tools" / "node_modules" / "gltf-validator").is_dir() and shutil.which("node") is not None
-
-
-def bent_cylinder_rig(num_joints: int = 3) -> Rig:
-    """A tube bent by 90° at its middle, in user units far from the origin, with a joint chain inside.
-
-    Weights are a soft assignment to the bones (joint j owns the bone towards its child), so with
-    more than four joints some vertices have more than four influences.
-    """
-    s = np.linspace(0.0, 1.0, 25)
-    # Centre line: up the y axis, then along x, through the bend at s = 0.5.
-    centre = np.where(s[:, None] < 0.5, np.stack([0 * s, 2 * s, 0 * s], 1), np.stack([2 * s - 1, 0 * s + 1, 0 * s], 1))
-    tangent = np.where(s[:, None] < 0.5, [0.0, 1.0, 0.0], [1.0, 0.0, 0.0])
-    ring = np.linspace(0, 2 * np.pi, 16, endpoint=False)
-    side = np.cross(tangent, [0.0, 0.0, 1.0])
-    verts = (
-        centre[:, None] + 0.15 * (np.cos(ring)[None, :, None] * side[:, None] + np.sin(ring)[None, :, None] * [0, 0, 1])
-    ).reshape(-1, 3)
-    faces = []
-    for i in range(len(s) - 1):
-        for k in range(16):
-            a, b = i * 16 + k, i * 16 + (k + 1) % 16
-            faces += [[a, b, b + 16], [a, b + 16, a + 16]]
-    user = verts * 10.0 + [100.0, -20.0, 5.0]  # the export must restore these units
-    mesh = prepare_mesh(trimesh.Trimesh(user, np.array(faces), process=False))
-    t = np.linspace(0.0, 1.0, num_joints)
-    path = np.where(t[:, None] < 0.5, np.stack([0 * t, 2 * t, 0 * t], 1), np.stack([2 * t - 1, 0 * t + 1, 0 * t], 1))
-    joints = mesh.metadata["normalization"].to_model(path * 10.0 + [100.0, -20.0, 5.0])
-    skel = Skeleton(joints, np.arange(num_joints) - 1, [f"bone_{i}" for i in range(num_joints)])
-    seg = np.repeat(s, 16)
-    owner_pos = np.linspace(0, 1, num_joints)[None, :]
-    w = np.exp(-(((seg[:, None] - owner_pos) * num_joints * 1.2) ** 2))
-    w /= w.sum(1, keepdims=True)
-    return Rig(mesh=mesh, skeleton=skel, weights=w.astype(np.float32))
 
 
 def validate(path: str) -> dict:
