@@ -1,9 +1,7 @@
 """Sketch-guided decoding: the decoder's next-token distribution times a mixture around the drawn joints.
 
-Why (issue #5): the learned adapters place joints well but follow the drawn rig variant at chance, while
-the geometric sketch lift (`viprig.sketch`) follows it almost always. The sketch states its joints and
-bones explicitly, so decoding can enforce them, as level matching enforces the painted levels in stage 2.
-Nothing here is learned.
+The drawing states its joints and bones explicitly, so decoding can enforce them, as level matching
+enforces the painted levels in stage 2; nothing here is learned (why it exists: docs/DEVIATIONS.md).
 
 Every drawn joint k is a Gaussian candidate in bin space around its lift ``L_k``: tight across the view
 (``sigma_uv``, how precisely a joint is drawn) and loose along it (``sigma_depth``: the lift only guesses
