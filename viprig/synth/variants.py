@@ -68,28 +68,12 @@ def sample_specs(rng: np.random.Generator, family: str) -> list[VariantSpec]:
         VariantSpec("alt_branch", "medium", drop_first=False, branch="nearest", root="first", **med),
     ]
     keep = sorted(rng.choice(3, size=2, replace=False).tolist())
-    return [
-        VariantSpec(
-            "compact",
-            "compact",
-            tips=False,
-            optional=False,
-            drop_first=True,
-            twist=False,
-            branch="contain",
-            root="first",
-        ),
-        VariantSpec(
-            "detailed",
-            "detailed",
-            tips=True,
-            optional=True,
-            drop_first=False,
-            twist=True,
-            branch="contain",
-            root="first",
-        ),
-    ] + [alts[k] for k in keep]
+    # compact and detailed are the two extremes: every optional joint off, or every one on
+    extremes = [
+        VariantSpec(lv, lv, tips=rich, optional=rich, drop_first=not rich, twist=rich, branch="contain", root="first")
+        for lv, rich in (("compact", False), ("detailed", True))
+    ]
+    return extremes + [alts[k] for k in keep]
 
 
 def _smooth_count(segs: tuple[int, int], level: str, rng: np.random.Generator) -> int:
