@@ -4,9 +4,11 @@ Until trained weights ship, the model buttons answer with the rigger's message; 
 (upload, render, drawing pads, plots, export of a loaded rig) must work end to end.
 """
 
+import base64
+import io
+import json
 import os
 import socket
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +71,7 @@ def test_derived_rigidity_reads_back_as_a_prompt(files, tmp_path):
     colours = {tuple(c) for c in layer[layer[..., 3] > 0][:, :3]}
     assert colours and colours <= set(RIGIDITY_COLORS.values())  # flat brush colours, editable as paint
     prompt = s.read_rigidity_pad(pad)
-    assert prompt.size == (s.view.size, s.view.size)
+    assert prompt.image.size == (s.view.size, s.view.size) and (prompt.levels >= 0).any()
     assert s.read_rigidity_pad(s.rigidity_canvas()) is None  # nothing painted: no prompt
     assert np.asarray(read_rigidity_drawing(pad, size=64)).shape == (64, 64, 3)
 
@@ -94,15 +96,12 @@ def _free_port() -> int:
 def client():
     from gradio_client import Client
 
+    from viprig import ui
     from viprig.pipeline import load
 
-    if str(REPO) not in sys.path:  # app.py sits at the repository root, beside (not inside) the package
-        sys.path.insert(0, str(REPO))
-    import app
-
-    demo = app.build_demo(load())
+    demo = ui.build_demo(load())
     port = _free_port()
-    demo.launch(server_name="127.0.0.1", server_port=port, prevent_thread_lock=True, quiet=True)
+    ui.launch(demo, server_name="127.0.0.1", server_port=port, prevent_thread_lock=True, quiet=True)
     yield Client(f"http://127.0.0.1:{port}/", verbose=False)
     demo.close()
 
@@ -184,12 +183,93 @@ def test_model_buttons_work_or_explain(client, files, tmp_path):
     for status in results:
         # Either the model ran, or the rigger's own message says why not (no weights yet).
         assert not status.startswith("**⚠") or ("weights" in status and "Traceback" not in status), status
-    import app
+    from viprig.ui import METHODS
 
     joints = {}
-    for m in app.METHODS:  # held to the drawing, free, and the geometric lift
+    for m in METHODS:  # held to the drawing, free, and the geometric lift
         status = c.predict(pad, 0, 0.0, 64, m, api_name="/generate")[0]
         assert status.startswith("Generated"), (m, status)
         joints[m] = int(status.split()[1])
-    held, _free, lift = app.METHODS
+    held, _free, lift = METHODS
     assert joints[held] == joints[lift] == rig.skeleton.num_joints, joints
+
+
+def _data_url(image: Image.Image) -> str:
+    buffer = io.BytesIO()
+    image.save(buffer, format="PNG")
+    return "data:image/png;base64," + base64.b64encode(buffer.getvalue()).decode()
+
+
+def test_the_canvas_sent_with_the_click_wins_over_a_stale_pad(client, files, tmp_path):
+    """What the browser's canvas showed at the click is what generate and predict read (viprig.ui.canvas)."""
+    from gradio_client import handle_file
+
+    from viprig.ui import METHODS
+
+    c = _fresh(client)
+    c.predict(handle_file(str(files["glb"])), "front", api_name="/upload")
+    s = Session.open(files["glb"], tmp_path, view="front")
+    background = tmp_path / "bg.png"
+    s.rendering().save(background)
+    # The editor's own value lags behind: the cleared pad the server last sent, no strokes.
+    stale = {"background": handle_file(str(background)), "layers": [], "composite": None}
+    strokes = strokes_from_skeleton(toy_rig().skeleton, s.canvas_view)
+    canvas = json.dumps([_data_url(strokes)])
+    assert "pad is empty" in c.predict(stale, 0, 0.0, 64, METHODS[2], "", api_name="/generate")[0]
+    status = c.predict(stale, 0, 0.0, 64, METHODS[2], canvas, api_name="/generate")[0]
+    assert status.startswith(f"Generated {toy_rig().skeleton.num_joints} joints"), status
+    # An empty canvas is an empty drawing, even when the editor's value still holds strokes.
+    strokes.save(tmp_path / "strokes.png")
+    drawn = {"background": handle_file(str(background)), "layers": [handle_file(str(tmp_path / "strokes.png"))]}
+    blank = json.dumps([_data_url(Image.new("RGBA", strokes.size))])
+    status = c.predict({**drawn, "composite": None}, 0, 0.0, 64, METHODS[2], blank, api_name="/generate")[0]
+    assert "pad is empty" in status, status
+    # The rigidity pad: paint sent with the click steers the prediction; no canvas, no paint.
+    paint = s.rigidity_canvas(from_weights=True)["layers"][0]
+    status = c.predict(stale, 0, json.dumps([_data_url(paint)]), api_name="/predict")[0]
+    assert status.startswith("Predicted weights with your rigidity paint"), status
+    status = c.predict(stale, 0, "", api_name="/predict")[0]
+    assert status.startswith("Predicted weights without a rigidity prompt"), status
+
+
+def test_a_canvas_that_is_not_png_data_urls_is_refused():
+    from viprig.ui.canvas import pad_with_canvas
+
+    pad = {"background": None, "layers": [], "composite": None}
+    assert pad_with_canvas(pad, "") is pad and pad_with_canvas(None, None) is None
+    for bad in ("not json", json.dumps({"a": 1}), json.dumps(["data:image/png;base64,@@@"]), json.dumps(["x"])):
+        with pytest.raises(RigError, match="Could not read the drawing"):
+            pad_with_canvas(pad, bad)
+    with pytest.raises(RigError, match="Could not read the drawing"):  # too many pixels, refused before decoding
+        pad_with_canvas(pad, json.dumps([_data_url(Image.new("RGBA", (5000, 8)))]))
+    layer = Image.new("RGBA", (16, 16), (255, 0, 0, 255))
+    out = pad_with_canvas(pad, json.dumps([_data_url(layer)]))
+    assert out["composite"] is None and np.array_equal(np.asarray(out["layers"][0]), np.asarray(layer))
+
+
+def test_long_stages_report_progress(files, tmp_path):
+    """Reading the drawing, decoding, skinning and export each say what they do on the progress bar."""
+    from viprig.pipeline import load
+    from viprig.ui import METHODS, Handlers
+
+    seen = []
+
+    def progress(fraction, desc=None):
+        seen.append((float(fraction), desc))
+
+    h = Handlers(load())
+    s = Session.open(files["glb"], tmp_path, view="front")
+    status = h.generate(s, s.skeleton_canvas(), 0, 0.0, 64, METHODS[0], "", progress=progress)[0]
+    assert status.startswith("Generated"), status
+    messages = [m for _, m in seen]
+    assert messages[0] == "Reading your drawing…" and len(messages) > 3, messages  # the rigger's stages too
+    fractions = [f for f, _ in seen]
+    assert fractions == sorted(fractions) and 0 <= fractions[0] and fractions[-1] <= 1, seen
+    for call, first in (
+        (lambda p: h.predict(s, s.rigidity_canvas(), None, "", progress=p), "Reading your rigidity painting…"),
+        (lambda p: h.export(s, progress=p), "Writing the rigged GLB and RigNet rig.txt…"),
+    ):
+        seen.clear()
+        status = call(progress)[0]
+        assert not status.startswith("**⚠"), status
+        assert seen and seen[0][1] == first, seen

@@ -1,8 +1,11 @@
 """Command line: the app's steps without a browser (DESIGN §1).
 
-    python -m viprig render MESH -o view.png [--view NAME]        # the canvas a person draws on
-    python -m viprig rig MESH [--skeleton-prompt PNG] [--rigidity-prompt PNG] [--view NAME]
-                         [--seed N] -o OUT.glb [--rignet DIR]
+    viprig render MESH -o view.png [--view NAME]        # the canvas a person draws on
+    viprig rig MESH [--skeleton-prompt PNG] [--rigidity-prompt PNG] [--view NAME]
+               [--seed N] -o OUT.glb [--rignet DIR]
+    viprig app [--host H] [--port P] [--share] [--example NAME] [--weights DIR]   # the web app
+
+(``viprig`` is the console command set-up installs; ``python -m viprig`` is the same.)
 
 Prompts are drawings over the rendering of the same view (the composite, or the strokes alone as
 RGBA); ``render`` prints the view it used so the drawing and the rig agree. A `RigError` is
@@ -46,7 +49,7 @@ def _parser() -> argparse.ArgumentParser:
     from .view import View
 
     views = ", ".join(View.CANONICAL)
-    parser = argparse.ArgumentParser(prog="python -m viprig", description="Visual-prompted rigging.")
+    parser = argparse.ArgumentParser(prog="viprig", description="Visual-prompted rigging.")
     sub = parser.add_subparsers(required=True, metavar="COMMAND")
 
     render = sub.add_parser("render", help="render the view a person draws prompts on")
@@ -73,7 +76,18 @@ def _parser() -> argparse.ArgumentParser:
     rig.add_argument("--rignet", type=Path, default=None, help="also write RigNet rig.txt + .obj into DIR")
     rig.add_argument("--weights", default=None, help="checkpoint folder (default: embedded weights)")
     rig.set_defaults(run=_rig)
+
+    from .ui import add_arguments  # gradio-free: it loads only when `app` builds the page
+
+    app = add_arguments(sub.add_parser("app", help="serve the web app (sketch, paint, export in a browser)"))
+    app.set_defaults(run=lambda args: _app(args, app))
     return parser
+
+
+def _app(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    from .ui import serve
+
+    serve(args, error=parser.error)
 
 
 def _image(path: Path | None, what: str) -> Image.Image | None:
