@@ -20,6 +20,9 @@ glTF convention; the shared artist rigs agree). Naming needs no mesh and no lear
 
 Names are unique, have no spaces (valid for glTF and RigNet ``rig.txt``), and the result is deterministic and
 mirror-equivariant: mirroring a skeleton about its plane swaps every ``.L`` with ``.R``.
+
+The plane search (rule 1) is `viprig.symmetry`; the tree walks and the leg / arm / finger vocabularies a limb is
+named with are `viprig.limb_names`; this module holds the rules that decide sides, limb kinds and the body axis.
 """
 
 from __future__ import annotations
@@ -28,17 +31,16 @@ import re
 
 import numpy as np
 
+from .limb_names import LimbNamer
 from .skeleton import Skeleton
+from .symmetry import SIDE_TOL, symmetry_frame
+
+__all__ = ["has_generic_names", "name_joints", "symmetry_frame", "with_bone_names"]
 
 UP = np.array([0.0, 1.0, 0.0])
 FORWARD = np.array([0.0, 0.0, 1.0])  # the convention when the skeleton itself does not say
 GENERIC = re.compile(r"joint_\d+")
-PLANE_STEPS = 60  # horizontal normals tried, 3° apart (symmetric under x -> -x, so mirroring finds the same plane)
-AXIS_PRIOR = 0.01  # symmetry-error penalty for a plane turned 90° away from x: ties prefer the convention
-UNINFORMATIVE = 0.05  # the symmetry error of a joint on the plane (it pairs with nothing)
-SIDE_TOL = 0.02  # fraction of the skeleton's extent within which a subtree counts as on the plane
 GROUND_TOL = 0.12  # fraction of the height above the lowest joint that counts as reaching the ground
-FINGERS = ("thumb", "index", "middle", "ring", "pinky")
 
 
 def has_generic_names(skeleton: Skeleton) -> bool:
@@ -84,76 +86,8 @@ def name_joints(skeleton: Skeleton) -> list[str]:
     return namer.run()
 
 
-def _mirror_error(p: np.ndarray, n: np.ndarray) -> tuple[float, float]:
-    """``(error, offset)`` of the mirror plane with normal ``n``.
-
-    A joint off the plane scores the distance from its mirror image to the nearest joint (a fraction of the
-    skeleton's extent); a joint on the plane says nothing about symmetry and scores `UNINFORMATIVE`, so a plane
-    that most joints merely lie in (a flat skeleton's frontal plane) does not beat the one that pairs its limbs.
-    """
-    scale = max(float(np.ptp(p, 0).max()), 1e-9)
-    s = p @ n
-    c = float(np.median(s))
-    for _ in range(2):  # refine the offset from the mirror matches (the median is only a start)
-        mirrored = p - 2.0 * (s - c)[:, None] * n
-        d = np.linalg.norm(mirrored[:, None] - p[None], axis=2)
-        match = d.argmin(1)
-        c = float(np.mean((s + s[match]) / 2.0))
-    off = np.abs(s - c) > SIDE_TOL * scale
-    return (float(d.min(1)[off].sum()) / scale + UNINFORMATIVE * float((~off).sum())) / len(p), c
-
-
-def _normal(theta: float, phi: float) -> np.ndarray:
-    return np.array([np.cos(theta) * np.cos(phi), np.sin(phi), np.sin(theta) * np.cos(phi)])
-
-
-def symmetry_frame(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """The near-vertical mirror plane that best maps a point set onto itself.
-
-    Horizontal normals are searched 3° apart, then the best is refined in heading and tilt (a rigged mesh may
-    lean by some degrees); the search grids are symmetric, so a mirrored skeleton finds the mirrored plane.
-
-    Args:
-        points: (N, 3) joint positions, y up.
-
-    Returns:
-        ``(normal, offset)``: a unit normal and the plane's offset along it (its sign not yet meaningful).
-    """
-    p = np.asarray(points, np.float64)
-    best = (np.inf, 0.0, 0.0)
-    for k in range(PLANE_STEPS):
-        th = np.pi * k / PLANE_STEPS
-        err = _mirror_error(p, _normal(th, 0.0))[0] + AXIS_PRIOR * (1.0 - abs(np.cos(th)))
-        if err < best[0] - 1e-9:
-            best = (err, th, 0.0)
-    th0 = best[1]
-    for dth in np.radians(np.arange(-3.0, 3.01, 1.0)):
-        for phi in np.radians(np.arange(-20.0, 20.01, 2.5)):
-            th = th0 + dth
-            err = _mirror_error(p, _normal(th, phi))[0] + AXIS_PRIOR * (1.0 - abs(np.cos(th)) * np.cos(phi))
-            if err < best[0] - 1e-9:
-                best = (err, th, phi)
-    n = _normal(best[1], best[2])
-    return n, _mirror_error(p, n)[1]
-
-
-class _Namer:
-    """One naming pass over a skeleton; attributes are the per-joint facts the rules read."""
-
-    def __init__(self, skeleton: Skeleton) -> None:
-        self.sk = skeleton
-        self.p = skeleton.joints.astype(np.float64)
-        self.J = skeleton.num_joints
-        self.par = skeleton.parents
-        self.kids = skeleton.children()
-        self.order = skeleton.depth_first_order()
-        self.scale = max(float(np.ptp(self.p, 0).max()), 1e-9)
-        self.ground = float(self.p[:, 1].min())
-        self.height = max(float(np.ptp(self.p[:, 1])), 1e-9)
-        self.names: list[str | None] = [None] * self.J
-        self.sub: list[list[int]] = [[] for _ in range(self.J)]  # subtree of every joint, itself first
-        for j in reversed(self.order):
-            self.sub[j] = [j] + [x for c in self.kids[j] for x in self.sub[c]]
+class _Namer(LimbNamer):
+    """One naming pass over a skeleton: the frame, the sides, which limb is what, the body axis, the names."""
 
     # ---- frame and sides -------------------------------------------------------------------------------
     def frame(self) -> None:
@@ -205,42 +139,6 @@ class _Namer:
             return False
         d = np.linalg.norm(mirrored[:, None] - self.p[rest][None], axis=2).min(1).mean()
         return bool(d < min(0.1 * self.scale, 0.5 * float(np.mean(2.0 * np.abs(self.s[sub])))))
-
-    # ---- helpers ------------------------------------------------------------------------------------------
-    def main_chain(self, j: int) -> list[int]:
-        """From ``j`` down the child with the largest subtree (ties: the longer reach, then index)."""
-        chain = [j]
-        while self.kids[chain[-1]]:
-            kids = self.kids[chain[-1]]
-            chain.append(max(kids, key=lambda c: (len(self.sub[c]), self.reach(c), -c)))
-        return chain
-
-    def reach(self, j: int) -> float:
-        return float(np.linalg.norm(self.p[self.sub[j]] - self.p[j], axis=1).max())
-
-    def length(self, chain: list[int]) -> float:
-        return float(np.linalg.norm(np.diff(self.p[chain], axis=0), axis=1).sum()) if len(chain) > 1 else 0.0
-
-    def path_to_root(self, j: int) -> list[int]:
-        out = [j]
-        while self.par[out[-1]] >= 0:
-            out.append(int(self.par[out[-1]]))
-        return out
-
-    def tree_path(self, a: int, b: int) -> list[int]:
-        """Joints on the tree path from ``a`` to ``b``, both included."""
-        up_a, up_b = self.path_to_root(a), self.path_to_root(b)
-        common = next(x for x in up_a if x in set(up_b))
-        return up_a[: up_a.index(common) + 1] + list(reversed(up_b[: up_b.index(common)]))
-
-    def set(self, j: int, name: str) -> None:
-        if self.names[j] is None:
-            self.names[j] = name
-
-    def name_chain(self, chain: list[int], base: str) -> None:
-        """``base`` for a single joint, ``base_1 … base_k`` along a longer chain."""
-        for k, j in enumerate(chain):
-            self.set(j, base if len(chain) == 1 else f"{base}_{k + 1}")
 
     # ---- limbs -----------------------------------------------------------------------------------------
     def classify_limbs(self) -> None:
@@ -311,126 +209,14 @@ class _Namer:
         self.head = h
         self.head_part = set(self.beyond(self.far, h))
 
-    def beyond(self, ref: int, j: int) -> list[int]:
-        """Joints whose tree path from ``ref`` passes through ``j`` (``j`` included)."""
-        seen, out, stack = {ref, j}, [j], [j]
-        if ref == j:
-            return list(range(self.J))
-        block = set(self.tree_path(ref, j)[:-1])
-        while stack:
-            u = stack.pop()
-            for v in list(self.kids[u]) + ([int(self.par[u])] if self.par[u] >= 0 else []):
-                if v not in seen and v not in block:
-                    seen.add(v)
-                    out.append(v)
-                    stack.append(v)
-        return out
-
     def side_count(self, limbs: list[int]) -> int:
         """Limbs per side (the larger side)."""
         return max(sum(1 for b in limbs if self.side[b] > 0), sum(1 for b in limbs if self.side[b] < 0))
-
-    def name_leg(self, b: int, prefix: str) -> None:
-        chain = self.main_chain(b)
-        if len(chain) == 1:
-            self.set(b, f"{prefix}foot")
-            return
-        start = 0
-        rest = self.length(chain[1:])
-        if (
-            len(chain) >= 3
-            and abs(self.s[chain[0]]) < 0.5 * abs(self.s[chain[1]])
-            and self.length(chain[:2]) < 0.35 * rest
-        ):
-            self.set(chain[0], f"{prefix}hip")  # a short bone from the plane out to the hip joint
-            start = 1
-        ys = self.p[chain, 1]
-        lowest = float(ys.min())
-        top = ys[start] - lowest
-        ankle = next(
-            (
-                i
-                for i in range(start + 1, len(chain))
-                if ys[i] - lowest <= 0.2 * top and i >= min(start + 2, len(chain) - 1)
-            ),
-            None,
-        )
-        end = ankle if ankle is not None else len(chain)
-        self.segment(chain[start:end], (f"{prefix}thigh", f"{prefix}shin"))
-        if ankle is not None:
-            self.set(chain[ankle], f"{prefix}foot")
-            self.name_chain(chain[ankle + 1 :], f"{prefix}toe")
-            extra = [c for c in self.kids[chain[ankle]] if c not in chain]
-            for k, c in enumerate(sorted(extra, key=lambda c: (-float(self.p[c] @ self.forward), c))):
-                self.name_subtree(c, f"{prefix}toe{k + 2}")
-
-    def name_arm(self, b: int, prefix: str = "") -> None:
-        chain = self.main_chain(b)
-        start = 0
-        hand = next((i for i, j in enumerate(chain) if len(self.kids[j]) >= 2), None)
-        rest = self.length(chain[1 : (hand + 1 if hand is not None else len(chain))])
-        if (
-            len(chain) >= 3
-            and abs(self.s[chain[0]]) < 0.5 * abs(self.s[chain[1]])
-            and self.length(chain[:2]) < 0.35 * rest
-        ):
-            self.set(chain[0], f"{prefix}shoulder")  # the clavicle
-            start = 1
-        if hand is not None and hand < start + 2 and len(self.kids[chain[hand]]) < 3:
-            hand = None  # an early fork of two is no hand; three or more children are fingers wherever they sit
-        if hand is None:
-            hand = len(chain) - 1 if len(chain) - start >= 3 else None
-        end = hand if hand is not None else len(chain)
-        self.segment(chain[start:end], (f"{prefix}upper_arm", f"{prefix}forearm"))
-        if hand is None:
-            return
-        self.set(chain[hand], f"{prefix}hand")
-        fingers = sorted(self.kids[chain[hand]], key=lambda c: (-float(self.p[c] @ self.forward), c))
-        for k, c in enumerate(fingers):
-            base = FINGERS[k] if len(fingers) == len(FINGERS) else f"finger{k + 1}"
-            self.name_subtree(c, f"{prefix}{base}")
-
-    def segment(self, chain: list[int], roles: tuple[str, str]) -> None:
-        """First joint ``roles[0]``, the joint nearest the chain's middle ``roles[1]``, others twist joints."""
-        if not chain:
-            return
-        self.set(chain[0], roles[0])
-        if len(chain) == 1:
-            return
-        d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.p[chain], axis=0), axis=1))])
-        total = d[-1] + (np.linalg.norm(self.p[chain[-1]] - self.p[chain[-2]]) if len(chain) > 2 else d[-1])
-        mid = 1 + int(np.argmin(np.abs(d[1:] - total / 2))) if len(chain) > 2 else 1
-        self.set(chain[mid], roles[1])
-        self.name_chain(chain[1:mid], f"{roles[0]}_twist")
-        self.name_chain(chain[mid + 1 :], f"{roles[1]}_twist")
-
-    def name_subtree(self, b: int, base: str) -> None:
-        """``base_1 … base_k`` along the main chain, then the same for each branch off it."""
-        chain = self.main_chain(b)
-        self.name_chain(chain, base)
-        for j in chain:
-            for c in self.kids[j]:
-                if c not in chain:
-                    self.name_subtree(c, f"{self.names[j]}_branch")
 
     # ---- the central body ----------------------------------------------------------------------------------
     def body_axis(self) -> list[int]:
         """Central path from the far end (tail or root) to the head end."""
         return self.tree_path(self.far, self.head_leaf)
-
-    def bone_distance(self, src: int) -> np.ndarray:
-        """Tree distance (sum of bone lengths) from ``src`` to every joint."""
-        dist = np.full(self.J, np.inf)
-        dist[src] = 0.0
-        stack = [src]
-        while stack:
-            u = stack.pop()
-            nbrs = list(self.kids[u]) + ([int(self.par[u])] if self.par[u] >= 0 else [])
-            for v in nbrs:
-                if dist[v] == np.inf:
-                    dist[v] = dist[u] + float(np.linalg.norm(self.p[u] - self.p[v]))
-                    stack.append(v)
-        return dist
 
     def name_body(self, axis: list[int]) -> int:
         """Name the joints of the body axis; returns the head joint."""
