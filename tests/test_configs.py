@@ -110,10 +110,14 @@ def build(name: str, cfg) -> tuple[torch.nn.Module, list[torch.nn.Parameter], di
             batch["image"] = torch.rand(2, 3, 32, 32, generator=g)
         return AdapterLoss(gen), gen.trainable_parameters(), batch
     if name == "skinning-backbone":
+        from viprig.models.skinning_backbone import SkinningBackbone
         from viprig.train.skinning import BackboneLoss
 
-        loss = BackboneLoss(_skinning_backbone())
-        return loss, [p for p in loss.parameters() if p.requires_grad], _skin_inputs()
+        loss = BackboneLoss(SkinningBackbone(cfg.model))  # the recipe's own flags (the geometric prior)
+        batch = _skin_inputs()
+        if cfg.model.prior:
+            batch["prior"] = torch.rand(*batch["target"].shape, generator=g) * 0.4
+        return loss, [p for p in loss.parameters() if p.requires_grad], batch
     if name == "skinning-adapters":
         from viprig.train.skinning_adapters import AdapterLoss, build_predictor
 

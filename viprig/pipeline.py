@@ -233,6 +233,12 @@ class Rigger:
 
         model, c = self.skinning_model, self.config
         predictor = model if isinstance(model, SkinningPredictor) else None
+        prior = None
+        if (predictor.backbone if predictor is not None else model).config.prior:  # the shipped backbone has none
+            from .baselines.geodesic_prior import geodesic_prior
+
+            progress(0.2, "geometric prior")
+            prior = geodesic_prior(vertices, np.asarray(mesh.faces), skeleton)
         progress(0.3, "encoding the shape")
         with torch.inference_mode():
             latents = _shape_latents(predictor.backbone if predictor is not None else model, mesh)
@@ -248,7 +254,7 @@ class Rigger:
                     levels = spread_levels(vertices, painted, buffers.visible_vertices(mesh.faces, len(vertices)))
             w = predict_weights(
                 net, vertices, normals, skeleton, latents[0], tokens, prune=c.skin_prune, positions=positions,
-                levels=levels, level_bands=c.level_bands,
+                levels=levels, level_bands=c.level_bands, prior=prior,
             )  # fmt: skip
         return check_weights(w, len(vertices), skeleton.num_joints)
 

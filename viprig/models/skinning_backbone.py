@@ -9,7 +9,11 @@ Two streams are encoded independently and then exchange context:
   cross-attention to the shape latents;
 - **JPCA** (Joint–Point Cross-Attention): joints attend to the points, then points attend to the
   updated joints;
-- **head**: ``w_ij = softmax_j(γ · cos(f_P,i, f_J,j))`` with ``γ = |scale| + 1e-9``.
+- **head**: ``w_ij = softmax_j(γ · cos(f_P,i, f_J,j))`` with ``γ = |scale| + 1e-9``; with ``prior=True``
+  (issue 19, as UniRig biases its softmax with a voxel-geodesic prior) ``w_ij = softmax_j(γ · cos − s · d_ij)``,
+  ``d`` the `viprig.baselines.geodesic_prior` distances (clamped at ``prior_limit``) and ``s = exp(log_s)``
+  learnable from ``1 / prior_sigma``: at init the bias alone is the "prior alone" baseline's logits, and the
+  network learns the residual of what the geometry already says.
 
 Weight convention (glTF/Blender, DESIGN §3): joint j's weight is the influence of j's own
 transform, so j owns the bone from j to its children and a leaf owns the tip beyond it. The 6-D
@@ -28,6 +32,7 @@ The backbone exposes four injection points (`Injection`) used by the rigidity ad
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
@@ -62,6 +67,13 @@ class SkinningBackboneConfig:
         hop_embed_dim: width of the hop-distance embedding before its per-head projection.
         hop_scale_init: initial learnable scale of the hop bias (Puppeteer: 0.1).
         logit_scale_init: initial γ; learnable while pretraining, frozen afterwards.
+        prior: add the geometric prior's logit bias ``−s · d`` to the head (module docstring); the caller
+            passes ``prior=`` (B, N, J) distances to `SkinningBackbone.forward` / `match`. Off by default
+            (the shipped backbone has none).
+        prior_sigma: initial ``1 / s`` (AABB-diagonal units; `viprig.baselines.geodesic_prior.SIGMA`, so the
+            bias starts as the prior-alone softmax).
+        prior_limit: distances are clamped to ``[0, prior_limit]`` (the prior's own ``limit``: beyond it a
+            distance only says "far").
     """
 
     shape: ShapeEncoderConfig = field(default_factory=ShapeEncoderConfig)
@@ -76,6 +88,9 @@ class SkinningBackboneConfig:
     hop_embed_dim: int = 32
     hop_scale_init: float = 0.1
     logit_scale_init: float = 10.0
+    prior: bool = False
+    prior_sigma: float = 0.003
+    prior_limit: float = 0.3
 
 
 @dataclass
@@ -85,9 +100,10 @@ class Injection:
     ``pre_point`` / ``pre_joint`` act on the stream outputs before JPCA, ``post_point`` /
     ``post_joint`` on the JPCA outputs before matching (all ``(x (B, n, D), pos) → (B, n, D)``).
     ``gamma`` maps the final point features ``(h (B, n, D), pos)`` to a positive per-point multiplier
-    of γ (B, n). ``pos`` is the (B, n, 3) prompt-view position ``(u, v, visible)`` of those same rows
-    (sliced with them when chunking), or None when the caller gave none. Every callable must act on
-    each point independently, so that chunking stays exact.
+    of γ (B, n); with the prior on it multiplies the whole logit ``γ · cos − s · d`` (a per-point
+    temperature, so sharpening a point sharpens the prior's part too). ``pos`` is the (B, n, 3) prompt-view
+    position ``(u, v, visible)`` of those same rows (sliced with them when chunking), or None when the caller
+    gave none. Every callable must act on each point independently, so that chunking stays exact.
     """
 
     pre_point: Callable[..., torch.Tensor] | None = None
@@ -237,6 +253,8 @@ class SkinningBackbone(nn.Module):
         self.joint_layers = nn.ModuleList(JointLayer(cfg) for _ in range(cfg.joint_depth))
         self.jpca = nn.ModuleList(JPCALayer(cfg) for _ in range(cfg.jpca_depth))
         self.logit_scale = nn.Parameter(torch.tensor(float(cfg.logit_scale_init)))
+        if cfg.prior:  # only then: the shipped backbone's weights load strictly
+            self.prior_log_scale = nn.Parameter(torch.tensor(math.log(1.0 / cfg.prior_sigma)))
 
     def encode_shape(self, points: torch.Tensor, *, generator: torch.Generator | None = None) -> torch.Tensor:
         """(B, N, 6) surface samples (xyz + normal) → (B, L, shape.dim) shape latents F_G."""
@@ -246,6 +264,19 @@ class SkinningBackbone(nn.Module):
     def gamma(self) -> torch.Tensor:
         """The matching temperature γ = |scale| + 1e-9 (scalar tensor)."""
         return self.logit_scale.abs() + 1e-9
+
+    @property
+    def prior_scale(self) -> torch.Tensor:
+        """The prior bias's scale ``s = exp(log_s)`` (scalar tensor; only with ``config.prior``)."""
+        return self.prior_log_scale.exp()
+
+    def _check_prior(self, prior: torch.Tensor | None, B: int, N: int, J: int) -> None:
+        if self.config.prior and prior is None:
+            raise ValueError("this backbone has the geometric prior (config.prior): pass prior= (B, N, J) distances")
+        if not self.config.prior and prior is not None:
+            raise ValueError("this backbone has no geometric prior (config.prior is False); do not pass prior=")
+        if prior is not None and tuple(prior.shape) != (B, N, J):
+            raise ValueError(f"prior has shape {tuple(prior.shape)}; expected {(B, N, J)} (points x joints)")
 
     # --- the two streams -------------------------------------------------------------------------
     def point_stream(self, points: torch.Tensor, latents: torch.Tensor, *, chunk: int | None = None) -> torch.Tensor:
@@ -301,8 +332,9 @@ class SkinningBackbone(nn.Module):
         point_pos: torch.Tensor | None = None,
         context_pos: torch.Tensor | None = None,
         joint_pos: torch.Tensor | None = None,
+        prior: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Injection → JPCA → injection → cosine head, chunked over points.
+        """Injection → JPCA → injection → cosine head (plus the prior's bias), chunked over points.
 
         Args:
             f_p: (B, N, D) query point features from `point_stream`.
@@ -315,10 +347,16 @@ class SkinningBackbone(nn.Module):
             point_pos, context_pos, joint_pos: (B, n, 3) prompt-view positions of the query points, the
                 context points (None with ``f_ctx=None``: the query points') and the joints, handed
                 to the injection callables (the backbone itself ignores them).
+            prior: (B, N, J) geometric-prior distances of the query points (required with ``config.prior``,
+                refused without; any value at padded joints), sliced with the points when chunking.
 
         Returns:
             (B, N, J) weights (rows sum to 1 over real joints; 0 at padding), or their logs.
+
+        Raises:
+            ValueError: ``prior`` given to a backbone without the prior, missing for one with it, or misshapen.
         """
+        self._check_prior(prior, f_p.shape[0], f_p.shape[1], f_j.shape[1])
         inj = inject or Injection()
         if f_ctx is None:
             f_ctx, context_pos = f_p, point_pos
@@ -347,8 +385,13 @@ class SkinningBackbone(nn.Module):
                 h = layer.points_from_joints(h, joint_states[k], mask)
             h = _apply(inj.post_point, h, pos)
             cos = F.normalize(h, dim=-1) @ f_j.transpose(1, 2)  # (B, n, J)
-            gamma = self.gamma if inj.gamma is None else self.gamma * inj.gamma(h, pos)[..., None]
-            logits = (gamma * cos).masked_fill(~mask[:, None, :], neg)
+            mult = None if inj.gamma is None else inj.gamma(h, pos)[..., None]  # (B, n, 1) per-point temperature
+            if prior is None:  # today's head, op for op
+                logits = (self.gamma if mult is None else self.gamma * mult) * cos
+            else:  # the geometric prior's bias −s · d, then the temperature over the whole logit
+                logits = self.gamma * cos - self.prior_scale * prior[:, sl].clamp(0.0, self.config.prior_limit)
+                logits = logits if mult is None else logits * mult
+            logits = logits.masked_fill(~mask[:, None, :], neg)
             outs.append(logits.log_softmax(-1) if log else logits.softmax(-1))
         out = torch.cat(outs, dim=1)
         if log:
@@ -370,6 +413,7 @@ class SkinningBackbone(nn.Module):
         point_pos: torch.Tensor | None = None,
         context_pos: torch.Tensor | None = None,
         joint_pos: torch.Tensor | None = None,
+        prior: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Skinning weights for query points.
 
@@ -382,6 +426,7 @@ class SkinningBackbone(nn.Module):
             chunk: points per chunk (None = one chunk).
             log: return log-weights.
             point_pos, context_pos, joint_pos: prompt-view positions for the injection (see `match`).
+            prior: (B, N, J) geometric-prior distances of the query points (see `match`).
 
         Returns:
             (B, N, J) weights or log-weights.
@@ -391,7 +436,7 @@ class SkinningBackbone(nn.Module):
         f_j = self.joint_stream(joints, hops, mask, latents)
         return self.match(
             f_p, f_j, mask, f_ctx=f_ctx, inject=inject, chunk=chunk, log=log, point_pos=point_pos,
-            context_pos=context_pos, joint_pos=joint_pos,
+            context_pos=context_pos, joint_pos=joint_pos, prior=prior,
         )  # fmt: skip
 
 

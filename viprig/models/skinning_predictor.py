@@ -211,7 +211,8 @@ class SkinningPredictor(nn.Module):
     ) -> torch.Tensor:  # fmt: skip
         """From cached stream features (the adapter-training path): `SkinningBackbone.match` with the prompt.
 
-        ``stream`` are its keywords (``f_ctx``, ``chunk``, ``log``, ``point_pos``, ``context_pos``, ``joint_pos``).
+        ``stream`` are its keywords (``f_ctx``, ``chunk``, ``log``, ``point_pos``, ``context_pos``, ``joint_pos``,
+        and ``prior`` for a backbone with the geometric prior).
         """
         return self.backbone.match(f_p, f_j, mask, inject=self.injection(prompt_tokens), **stream)
 
@@ -232,7 +233,8 @@ class SkinningPredictor(nn.Module):
             prompt_tokens: (B, M, vis_dim) `E_vis` tokens, or None for the plain backbone.
             **stream: `SkinningBackbone.forward`'s keywords (``context``, ``chunk``, ``log``, and the
                 ``point_pos`` / ``context_pos`` / ``joint_pos`` rows from `prepare`, which a ``spatial``
-                model reads; without them it attends by content alone).
+                model reads; without them it attends by content alone; ``prior`` (B, N, J) distances for a
+                backbone with ``config.prior``).
 
         Returns:
             (B, N, J) weights (or log-weights).
@@ -262,6 +264,7 @@ def predict_weights(
     positions: tuple[np.ndarray, np.ndarray] | None = None,
     levels: np.ndarray | None = None,
     level_bands: tuple[tuple[float, float], ...] = LEVEL_BANDS,
+    prior: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per-vertex skinning weights of one mesh, in bounded memory.
 
@@ -281,12 +284,15 @@ def predict_weights(
         levels: (V,) painted rigidity level of each vertex (-1 none; hidden vertices already given theirs by
             `spread_levels`): when given, level matching puts each vertex's entropy in its level's band of
             ``level_bands`` after ``prune`` (`viprig.models.level_match`; nothing learned).
+        prior: (V, J) `viprig.baselines.geodesic_prior` distances of the vertices, for a backbone with
+            ``config.prior`` (required there, refused elsewhere).
 
     Returns:
         (V, J) float32 weights, rows summing to 1.
 
     Raises:
-        RigError: for a prompt without a `SkinningPredictor`, or positions / levels of the wrong size.
+        RigError: for a prompt without a `SkinningPredictor`, or positions / levels / prior of the wrong size, or
+            a prior given to (or missing for) a backbone without (with) ``config.prior``.
     """
     if prompt_tokens is not None and not isinstance(model, SkinningPredictor):
         raise RigError("prompt_tokens need a SkinningPredictor; a bare SkinningBackbone takes no prompt")
@@ -308,6 +314,15 @@ def predict_weights(
         idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))).to(dev)
         ctx = pts[:, idx]
         context_pos = None if p_pos is None else p_pos[:, idx]
+    backbone = model.backbone if isinstance(model, SkinningPredictor) else model
+    if (prior is not None) != backbone.config.prior:
+        raise RigError("this skinning backbone " + ("needs the geometric prior (prior=)" if backbone.config.prior
+                                                    else "has no geometric prior; pass prior=None"))  # fmt: skip
+    d = None
+    if prior is not None:
+        if np.shape(prior) != (V, joints.shape[1]):
+            raise RigError(f"prior has shape {np.shape(prior)}; expected {(V, joints.shape[1])}")
+        d = torch.as_tensor(np.asarray(prior, np.float32))[None].to(dev, dt)  # (1, V, J)
     matched = levels is not None
     if matched and len(levels) != V:
         raise RigError(f"level matching needs the painted level of each of the {V} vertices; got {len(levels)}")
@@ -315,10 +330,10 @@ def predict_weights(
         pt = None if prompt_tokens is None else (prompt_tokens if prompt_tokens.dim() == 3 else prompt_tokens[None])
         w = model(
             pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context=ctx, chunk=chunk,
-            point_pos=p_pos, context_pos=context_pos, joint_pos=j_pos, log=matched,
+            point_pos=p_pos, context_pos=context_pos, joint_pos=j_pos, log=matched, prior=d,
         )  # fmt: skip
     else:
-        w = model(pts, joints.to(dt), hops, mask, lat, context=ctx, chunk=chunk, log=matched)
+        w = model(pts, joints.to(dt), hops, mask, lat, context=ctx, chunk=chunk, log=matched, prior=d)
     w = w[0].float().cpu().numpy()
     log_w, w = (w, np.exp(w)) if matched else (None, w)
     if prune > 0:

@@ -17,14 +17,25 @@
 
 Each example is ``num_points`` vertices of one sample (a seeded subset per example, drawn with
 replacement when the mesh has fewer), so all examples of a batch have the same point count; joints are
-padded per batch with a mask. Both job configs live here; their defaults are the shipped recipe
-(``configs/skinning-backbone.json`` and ``configs/skinning-predictor.json``).
+padded per batch with a mask.
+
+**Real rigs and the geometric prior (issue 19):** with ``real_fraction > 0`` the backbone job adds that share
+of real artist rigs (`viprig.real_rigs`, ``split="train"``, blended models only) to every epoch; each real
+example is its own `viprig.real_rigs.augment` of a rig, seeded by the example (a fresh augmentation per use
+within an epoch), made when its batch is. With ``model.prior`` every example carries the
+`viprig.baselines.geodesic_prior` distances of its vertices, computed on the whole mesh and sliced with the
+subset, so training sees exactly what `predict_weights` gets; SynthRig's (mesh, skeleton) pairs are computed
+once and cached on disk under ``out/prior-cache`` (keyed by a hash of the inputs), a real example's on use.
+
+Both job configs live here; their defaults are the shipped recipe (``configs/skinning-backbone.json`` and
+``configs/skinning-predictor.json``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -37,6 +48,7 @@ from ..models.skinning_predictor import SkinningPredictorConfig
 from .adapters import AdapterJob
 from .common import fit_and_save, load_skin_samples, sample_seed
 from .loop import Dist, TrainConfig, init_distributed, seed_everything_for_job
+from .skin_data import RealExamples, cached_prior, real_example_count, stack_examples
 
 # (sample, view, seeds, repaint_seeds) -> (images (P + R, 3, H, W) in [0, 1], repainted regions (R, V) bool)
 PromptFn = Callable[[object, object, list[int], list[int]], tuple[torch.Tensor, np.ndarray]]
@@ -57,6 +69,11 @@ class SkinningBackboneJob:
         max_samples: use only the first n samples (0: all).
         num_points: query vertices per example.
         subsets_per_sample: distinct seeded vertex subsets (examples) per sample.
+        real_fraction: share of each epoch's examples that are augmented real rigs (0 = SynthRig only; < 1).
+        real_root: the real-rigs-train folder ("" = `viprig.real_rigs.REAL_TRAIN`); its ``train`` split is used.
+        init_from: folder of a trained `SkinningBackbone` or `SkinningPredictor` whose backbone weights start
+            this one ("" = random init); its architecture must equal ``model`` but for the prior fields, and a
+            prior scale it lacks starts at ``1 / model.prior_sigma``.
     """
 
     model: SkinningBackboneConfig = field(default_factory=SkinningBackboneConfig)
@@ -68,6 +85,9 @@ class SkinningBackboneJob:
     max_samples: int = 0
     num_points: int = 2048
     subsets_per_sample: int = 8
+    real_fraction: float = 0.0
+    real_root: str = ""
+    init_from: str = ""
 
 
 @dataclass
@@ -121,10 +141,16 @@ class SkinExamples:
         num_points: query vertices per example.
         subsets: examples per sample.
         seed: seeds the subsets.
+        prior: ``sample -> (V, J)`` geometric-prior distances (e.g. `cached_prior`), computed once per
+            (vertex array, skeleton) pair; None = no prior (``self.priors`` empty).
     """
 
-    def __init__(self, samples: Sequence, num_points: int, subsets: int, seed: int) -> None:
+    def __init__(
+        self, samples: Sequence, num_points: int, subsets: int, seed: int, prior: Callable | None = None
+    ) -> None:
         shared: dict[int, np.ndarray] = {}
+        shared_prior: dict[tuple[int, int], np.ndarray] = {}
+        self.priors: list[np.ndarray] = []  # (V, J) each, with ``prior``
         self.points: list[np.ndarray] = []  # (V, 6) xyz + normal each
         self.weights: list = []  # (V, J) dense, or ((V, k) index, (V, k) value)
         for s in samples:
@@ -135,6 +161,11 @@ class SkinExamples:
                 normals = s.mesh.vertex_normals if normals is None else normals
                 shared[id(verts)] = np.concatenate([np.asarray(verts), np.asarray(normals)], 1).astype(np.float32)
             self.points.append(shared[id(verts)])
+            if prior is not None:
+                key = (id(verts), id(s.skeleton))
+                if key not in shared_prior:
+                    shared_prior[key] = prior(s)
+                self.priors.append(shared_prior[key])
             if hasattr(s, "weight_index") and hasattr(s, "weight_value"):
                 self.weights.append((np.asarray(s.weight_index), np.asarray(s.weight_value, np.float32)))
             else:
@@ -199,13 +230,45 @@ class BackboneLoss(nn.Module):
         target: torch.Tensor,  # (B, N, J)
         surface: torch.Tensor | None = None,  # (B, Ns, 6) when the shape encoder trains
         latents: torch.Tensor | None = None,  # (B, L, D) when it is frozen and cached
+        prior: torch.Tensor | None = None,  # (B, N, J) geometric-prior distances with model.prior
     ) -> torch.Tensor:
         if latents is None:
             latents = self.backbone.encode_shape(surface)
-        return kl_loss(self.backbone(points, joints, hops, mask, latents, log=True), target, mask)
+        return kl_loss(self.backbone(points, joints, hops, mask, latents, log=True, prior=prior), target, mask)
 
 
-def train_backbone(job: SkinningBackboneJob, samples: Sequence, *, resume: bool = False, d: Dist | None = None) -> dict:
+def init_backbone(backbone: SkinningBackbone, directory: str) -> None:
+    """Copy a trained backbone's weights (a `SkinningBackbone` folder, or a `SkinningPredictor`'s backbone) in.
+
+    Args:
+        backbone: the backbone to start; its config may differ from the source's only in the prior fields.
+        directory: the folder `viprig.hub.save_pretrained` wrote.
+
+    Raises:
+        ValueError: another architecture, or weights other than the prior scale missing.
+    """
+    from dataclasses import replace
+
+    from ..hub import read_config
+    from ..models.skinning_predictor import SkinningPredictor
+
+    if read_config(directory)["kind"] == SkinningPredictor.kind:
+        src = load_pretrained(SkinningPredictor, directory).backbone
+    else:
+        src = load_pretrained(SkinningBackbone, directory)
+    cfg = backbone.config
+    same = replace(src.config, prior=cfg.prior, prior_sigma=cfg.prior_sigma, prior_limit=cfg.prior_limit)
+    if same != cfg:
+        raise ValueError(f"init_from {directory}: its backbone is {src.config}, this one {cfg}")
+    missing, unexpected = backbone.load_state_dict(src.state_dict(), strict=False)
+    if unexpected or set(missing) - {"prior_log_scale"}:
+        raise ValueError(f"init_from {directory}: missing {missing}, unexpected {unexpected}")
+
+
+def train_backbone(
+    job: SkinningBackboneJob, samples: Sequence, *, resume: bool = False, d: Dist | None = None,
+    real: Sequence | None = None,
+) -> dict:  # fmt: skip
     """Train a `SkinningBackbone` and save it to ``job.out``.
 
     Args:
@@ -213,6 +276,8 @@ def train_backbone(job: SkinningBackboneJob, samples: Sequence, *, resume: bool 
         samples: see `SkinExamples`.
         resume: continue from ``job.out/checkpoint.pt``.
         d: distributed context (default: from the environment).
+        real: `RealRig` list for ``job.real_fraction > 0`` (default: the blended models of the ``train`` split
+            of ``job.real_root``).
 
     Returns:
         The training summary of `fit` plus ``num_examples``.
@@ -225,6 +290,8 @@ def train_backbone(job: SkinningBackboneJob, samples: Sequence, *, resume: bool 
         skel = load_pretrained(SkeletonBackbone, job.shape_from)
         job.model.shape = skel.config.shape
     backbone = SkinningBackbone(job.model)
+    if job.init_from:
+        init_backbone(backbone, job.init_from)
     n_surf = job.model.shape.num_points
     surface = np.stack(
         [surface_features(s.mesh, n_surf, sample_seed(job.train.seed, i)) for i, s in enumerate(samples)]
@@ -236,30 +303,58 @@ def train_backbone(job: SkinningBackboneJob, samples: Sequence, *, resume: bool 
         backbone.shape_encoder.requires_grad_(False)
         with torch.no_grad():
             latents = _batched(backbone.encode_shape, surface)  # (S, L, D), frozen: computed once
-    ex = SkinExamples(samples, job.num_points, job.subsets_per_sample, job.train.seed)
+    prior = cached_prior(Path(job.out) / "prior-cache") if job.model.prior else None
+    ex = SkinExamples(samples, job.num_points, job.subsets_per_sample, job.train.seed, prior=prior)
+    n_real = real_example_count(len(ex), job.real_fraction)
+    if n_real and real is None:
+        from ..real_rigs import REAL_TRAIN, load_real_rigs
+
+        real = load_real_rigs(job.real_root or REAL_TRAIN, split="train", rigid=False)
+    real_prior = cached_prior(None) if prior is not None else None  # each real example is a new augmentation
+    reals = RealExamples(real or [], n_real, job.num_points, n_surf, job.train.seed, len(ex), real_prior)
+
+    def synth_example(i: int) -> dict[str, np.ndarray]:
+        s, v = ex.vertex_subset(i)
+        out = {"points": ex.points[s][v], "target": ex.target(s, v, len(ex.joints[s])), "joints": ex.joints[s],
+               "hops": ex.hops[s], "sample": s}  # fmt: skip
+        if prior is not None:
+            out["prior"] = ex.priors[s][v]
+        return out
 
     def make_batch(idx: list[int]) -> dict[str, torch.Tensor]:
-        picks = [ex.vertex_subset(i) for i in idx]
-        sids = [s for s, _ in picks]
-        batch = ex.joint_batch(sids)
-        J = batch["mask"].shape[1]
-        batch["points"] = torch.from_numpy(np.stack([ex.points[s][v] for s, v in picks]))
-        batch["target"] = torch.from_numpy(np.stack([ex.target(s, v, J) for s, v in picks]))
+        examples = [synth_example(i) if i < len(ex) else reals.example(i - len(ex)) for i in idx]
+        batch = stack_examples(examples)
+        surf = torch.stack(
+            [surface[e["sample"]] if "sample" in e else torch.from_numpy(e["surface"]) for e in examples]
+        )  # (B, Ns, 6)
         if latents is None:
-            batch["surface"] = surface[sids]
-        else:
-            batch["latents"] = latents[sids]
+            batch["surface"] = surf
+        else:  # frozen encoder: cached latents for SynthRig, encoded here for a real example
+            with torch.no_grad():
+                dev = next(backbone.shape_encoder.parameters()).device
+                rows = [latents[e["sample"]] if "sample" in e else None for e in examples]
+                fresh = [b for b, r in enumerate(rows) if r is None]
+                if fresh:
+                    enc = backbone.encode_shape(surf[fresh].to(dev)).cpu()
+                    for b, r in zip(fresh, enc):
+                        rows[b] = r
+                batch["latents"] = torch.stack(rows)
         return batch
 
     params = [p for p in backbone.parameters() if p.requires_grad]
 
-    def card() -> dict:  # after training: γ is learned
-        gamma = float(backbone.gamma.detach())
-        return {"sources": {"shape_encoder": job.shape_from or "trained jointly", "gamma": gamma}}
+    def card() -> dict:  # after training: γ (and the prior's scale) are learned
+        sources = {"shape_encoder": job.shape_from or "trained jointly", "gamma": float(backbone.gamma.detach())}
+        if job.model.prior:
+            sources["prior_scale"] = float(backbone.prior_scale.detach())
+        if n_real:
+            sources["real_rigs"] = f"{len(reals.rigs)} rigs, {n_real} augmented examples per epoch"
+        return {"sources": sources}
 
     return fit_and_save(
-        job, BackboneLoss(backbone), params, make_batch, len(ex), backbone, job.model, d=d, resume=resume, card=card
-    )
+        job, BackboneLoss(backbone), params, make_batch, len(ex) + n_real, backbone, job.model, d=d, resume=resume,
+        card=card,
+    )  # fmt: skip
 
 
 def run(job: SkinningBackboneJob, *, resume: bool = False) -> dict:

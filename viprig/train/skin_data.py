@@ -1,0 +1,121 @@
+"""Data of the skinning-backbone job beyond SynthRig (issue 19): the geometric prior per sample, cached on disk,
+and augmented real-rig examples; `viprig.train.skinning` mixes them into its epochs.
+
+Everything here is a pure function of its inputs and seeds: a cached prior is keyed by a hash of exactly the
+arrays it was computed from, and a real example by (run seed, example index).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..models.sampling import surface_features
+from ..models.skinning_backbone import joint_hops, joint_inputs
+from .common import sample_seed
+
+
+def _arrays(sample) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3) vertices and (F, 3) faces of a sample (``.vertices`` / ``.faces``, else its ``.mesh``)."""
+    verts = getattr(sample, "vertices", None)
+    faces = getattr(sample, "faces", None)
+    if verts is None or faces is None:
+        verts, faces = sample.mesh.vertices, sample.mesh.faces
+    return np.asarray(verts), np.asarray(faces)
+
+
+def cached_prior(cache: str | Path | None) -> Callable:
+    """``sample -> (V, J)`` `geodesic_prior` distances with default settings, cached as ``cache/HASH.npy``.
+
+    The hash covers the vertices, faces, joints and parents exactly, so a cached file is the prior of
+    exactly that input (``cache=None``: no cache).
+    """
+    from ..baselines.geodesic_prior import geodesic_prior
+
+    def prior(sample) -> np.ndarray:
+        verts, faces = _arrays(sample)
+        sk = sample.skeleton
+        h = hashlib.sha1(b"geodesic_prior/v1")
+        for a in (verts.astype(np.float64), faces.astype(np.int64), sk.joints.astype(np.float64),
+                  np.asarray(sk.parents, np.int64)):  # fmt: skip
+            h.update(np.ascontiguousarray(a).tobytes())
+        path = None if cache is None else Path(cache) / f"{h.hexdigest()}.npy"
+        if path is not None and path.is_file():
+            return np.load(path)
+        d = geodesic_prior(verts, faces, sk)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            np.save(path, d)
+        return d
+
+    return prior
+
+
+class RealExamples:
+    """Real-rig examples of the backbone job: example k is `augment` of rig ``k mod R``, made on use.
+
+    Args:
+        rigs: `viprig.real_rigs.RealRig` list (model frame).
+        count: examples per epoch.
+        num_points: query vertices per example; num_surface: shape-encoder surface samples.
+        seed: the run seed; ``first``: the global index of real example 0 (its subset and seeds follow
+            from its global index, as a SynthRig example's do).
+        prior: ``sample -> (V, J)`` distances, or None.
+    """
+
+    def __init__(self, rigs: Sequence, count: int, num_points: int, num_surface: int, seed: int, first: int,
+                 prior: Callable | None = None) -> None:  # fmt: skip
+        self.rigs, self.count, self.first = list(rigs), count, first
+        self.num_points, self.num_surface, self.seed, self.prior = num_points, num_surface, seed, prior
+
+    def __len__(self) -> int:
+        return self.count
+
+    def example(self, k: int) -> dict[str, np.ndarray]:
+        """Arrays of real example ``k`` (0-based): points (N, 6), target (N, J), joints (J, 9), hops (J, J),
+        surface (Ns, 6), and prior (N, J) when the examples have one; a pure function of (seed, k)."""
+        from ..real_rigs import augment
+
+        i = self.first + k
+        rig = augment(self.rigs[k % len(self.rigs)], sample_seed(self.seed, i))
+        verts = np.asarray(rig.mesh.vertices, np.float32)
+        pts = np.concatenate([verts, np.asarray(rig.mesh.vertex_normals, np.float32)], 1)
+        V = len(verts)
+        v = np.random.default_rng([self.seed, i]).choice(V, self.num_points, replace=V < self.num_points)
+        out = {
+            "points": pts[v], "target": np.asarray(rig.weights, np.float32)[v], "joints": joint_inputs(rig.skeleton),
+            "hops": joint_hops(rig.skeleton), "surface": surface_features(rig.mesh, self.num_surface, i),
+        }  # fmt: skip
+        if self.prior is not None:
+            out["prior"] = self.prior(rig)[v]
+        return out
+
+
+def stack_examples(examples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
+    """Examples of one batch, joints zero-padded to the largest J with a mask (B, J)."""
+    J = max(len(e["joints"]) for e in examples)
+    B, N = len(examples), len(examples[0]["points"])
+    out = {"joints": np.zeros((B, J, 9), np.float32), "hops": np.zeros((B, J, J), np.int64),
+           "mask": np.zeros((B, J), bool), "target": np.zeros((B, N, J), np.float32)}  # fmt: skip
+    if "prior" in examples[0]:
+        out["prior"] = np.zeros((B, N, J), np.float32)
+    for b, e in enumerate(examples):
+        n = len(e["joints"])
+        out["joints"][b, :n], out["hops"][b, :n, :n], out["mask"][b, :n] = e["joints"], e["hops"], True
+        out["target"][b, :, :n] = e["target"]
+        if "prior" in out:
+            out["prior"][b, :, :n] = e["prior"]
+    out["points"] = np.stack([e["points"] for e in examples])
+    return {k: torch.from_numpy(v) for k, v in out.items()}
+
+
+def real_example_count(num_synth: int, real_fraction: float) -> int:
+    """Real examples per epoch so that they are ``real_fraction`` of it, beside ``num_synth`` SynthRig ones."""
+    if not 0.0 <= real_fraction < 1.0:
+        raise ValueError(f"real_fraction must be in [0, 1); got {real_fraction}")
+    return math.ceil(num_synth * real_fraction / (1.0 - real_fraction)) if real_fraction > 0 else 0
