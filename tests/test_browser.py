@@ -10,6 +10,7 @@ value instead of the strokes (`viprig.ui.canvas`). The app must act on what was 
 """
 
 import contextlib
+import io
 import os
 import re
 import shutil
@@ -188,6 +189,19 @@ def _paint_rigidity(page, uv, order, bones) -> None:
     paint.dot(uv[order[-1]])
 
 
+def _wait_drawn(viewer) -> None:
+    """Wait until a 3D viewer shows something on its white background (read back as screenshots)."""
+    from PIL import Image
+
+    deadline = time.monotonic() + WAIT_MS / 1000
+    while True:
+        inside = np.asarray(Image.open(io.BytesIO(viewer.screenshot())).convert("L"))[30:-5, 5:-5]  # no label
+        if (inside < 245).mean() > 0.003:  # the mesh covers a few percent of the view; an empty one is flat
+            return
+        assert time.monotonic() < deadline, "the 3D preview stayed blank"
+        time.sleep(0.5)  # the polling interval of the check above
+
+
 def _browser(pw):
     browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
     page = browser.new_page(viewport={"width": 1400, "height": 1800}, accept_downloads=True)
@@ -227,7 +241,7 @@ def test_sketch_paint_export_in_the_browser(url, tmp_path):
             link.click()
         glb = tmp_path / "exported.glb"
         download.value.save_as(glb)
-        page.locator("#preview canvas").first.wait_for(state="visible")  # the Model3D viewer has the GLB
+        _wait_drawn(page.locator("#preview"))  # the Model3D viewer shows the rigged mesh
         page.locator("#preview").screenshot(path=SHOTS / "09_glb_preview.png")
         browser.close()
 
