@@ -106,7 +106,8 @@ def _image(path: Path | None, what: str) -> Image.Image | None:
 def _render(args: argparse.Namespace) -> None:
     from .mesh import load_mesh
     from .render import render
-    from .session import CANVAS_SIZE, choose_view, try_load_rig
+    from .rig_io import try_load_rig
+    from .view_select import CANVAS_SIZE, choose_view
 
     skeleton = None
     if args.skeleton:
@@ -137,7 +138,7 @@ def _rig(args: argparse.Namespace) -> None:
     from .pipeline import load
     from .prompts.drawing import read_rigidity_drawing, read_skeleton_drawing
     from .rig import Rig
-    from .session import choose_view
+    from .view_select import choose_view
 
     out = Path(args.output)
     if out.suffix.lower() not in (".glb", ".txt"):
