@@ -16,10 +16,11 @@ from _tiny_train import fake_samples, tiny_backbone_config, tiny_train
 
 from viprig.hub import config_to_dict, load_pretrained, save_pretrained
 from viprig.models.skeleton_backbone import SkeletonBackbone
-from viprig.models.skeleton_generator import SkeletonGenerator
+from viprig.models.skeleton_generator import SkeletonGenerator, SkeletonGeneratorConfig
 from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
 from viprig.train.loop import batch_indices, job_config
-from viprig.train.skeleton import SkeletonAdaptersJob, SkeletonBackboneJob, train_adapters, train_backbone
+from viprig.train.skeleton import SkeletonAdaptersJob, SkeletonBackboneJob, train_backbone
+from viprig.train.skeleton_adapters import train_adapters
 from viprig.train.visual import VisualEncoderJob, random_masks, train_visual
 
 torch.set_num_threads(1)
@@ -89,8 +90,10 @@ def frozen_parts(tmp_path):
 
 def test_adapter_job_trains_only_resampler_and_adapters(tmp_path, frozen_parts):
     backbone, bb, vis = frozen_parts
-    job = SkeletonAdaptersJob(train=tiny_train(3), backbone=str(bb), visual=str(vis), out=str(tmp_path / "ad"))
-    job.model.num_queries, job.model.resampler_depth = 4, 1
+    paper = SkeletonGeneratorConfig(fusion="full", num_queries=4, resampler_depth=1)  # the paper's global adapters
+    job = SkeletonAdaptersJob(
+        model=paper, train=tiny_train(3), backbone=str(bb), visual=str(vis), out=str(tmp_path / "ad")
+    )
     train_adapters(job, fake_samples(), prompt_fn=fake_prompts)
     assert (tmp_path / "ad" / "features.pt").is_file()
     gen = load_pretrained(SkeletonGenerator, tmp_path / "ad")
@@ -116,7 +119,7 @@ def test_spatial_adapter_job_caches_anchor_positions_and_trains(tmp_path, frozen
     _, bb, vis = frozen_parts
     job = SkeletonAdaptersJob(train=tiny_train(3), backbone=str(bb), visual=str(vis), out=str(tmp_path / "sp"))
     job.model.num_queries, job.model.resampler_depth = 4, 1
-    job.model.spatial = job.model.coverage = True
+    job.model.spatial, job.model.sketch_read = True, False
     views = {}
 
     def view_fn(sample):  # a different camera per sample, recorded
@@ -130,8 +133,8 @@ def test_spatial_adapter_job_caches_anchor_positions_and_trains(tmp_path, frozen
         assert torch.equal(feats["anchors"][i, : len(t)], torch.from_numpy(anchor_positions(views[id(s)], t)))
         assert (feats["anchors"][i, len(t) :] == 0).all()
     gen = load_pretrained(SkeletonGenerator, tmp_path / "sp")
-    assert gen.config.spatial and gen.config.coverage
-    assert all(float(a.cover_logit.detach().abs().sum()) > 0 for a in gen.adapters.values())  # coverage trained
+    assert gen.config.spatial and not gen.config.sketch_read and gen.image_read is None
+    assert all(float(a.alpha.detach().abs()) > 0 for a in gen.adapters.values())  # the spatial adapters trained
 
 
 def test_sketch_reading_adapter_job_caches_the_prompt_images_and_trains_the_read(tmp_path, frozen_parts):
@@ -184,6 +187,91 @@ def test_cli_dispatch(tmp_path, monkeypatch):
         ["skeleton-backbone", "--config", str(cfg), "--set", "train.lr=0.001", "--data", "x", "--out", str(out)]
     )
     assert summary["steps"] == 2 and (out / "model.safetensors").is_file()
+
+
+def test_cli_takes_the_job_from_the_recipe_and_resumes(tmp_path, monkeypatch):
+    import viprig.train.skeleton as sk
+    from viprig.train.__main__ import main
+
+    monkeypatch.setattr(sk, "load_synth", lambda data, split, n: fake_samples(3))
+    recipe = tmp_path / "recipe.json"
+    recipe.write_text(json.dumps({
+        "job": "skeleton-backbone", "about": "a tiny backbone", "model": config_to_dict(tiny_backbone_config()),
+        "train": config_to_dict(tiny_train(4)), "out": str(tmp_path / "r"),
+    }))  # fmt: skip
+    half = main(["--config", str(recipe), "--set", "train.stop_at=2"])
+    assert half["steps"] == 2
+    rest = main(["--config", str(recipe), "--resume"])
+    assert rest["steps"] == 4
+    log = [json.loads(line)["step"] for line in (tmp_path / "r" / "log.jsonl").read_text().splitlines()]
+    assert log == [1, 2, 3, 4]  # the resumed run continued the paused one's log
+    with pytest.raises(ValueError, match="recipe"):  # the command line's job must agree with the recipe's
+        main(["visual-encoder", "--config", str(recipe)])
+
+
+def test_recipes_load_strictly(tmp_path):
+    from viprig.errors import RigError
+    from viprig.train.recipes import load_job
+
+    def write(body: dict) -> str:
+        path = tmp_path / "r.json"
+        path.write_text(json.dumps({"job": "skeleton-adapters", **body}))
+        return str(path)
+
+    kind, cfg = load_job(write({"model": {"fusion": "ca2"}, "max_samples": 5}), ["train.steps=7"])
+    assert kind.name == "skeleton-adapters" and isinstance(cfg, SkeletonAdaptersJob)
+    assert (cfg.model.fusion, cfg.max_samples, cfg.train.steps) == ("ca2", 5, 7)
+    for bad, what in [
+        ({"model": {"fusoin": "ca2"}}, "fusoin"),  # a typo
+        ({"model": {"sketch_guidance": True}}, "retired"),  # an inference option: pipeline.json, not a recipe
+        ({"model": {"coverage": False}}, "retired"),  # a variant no longer built, even switched off
+        ({"train": {"steps": 3, "warmup": 1}}, "warmup"),
+        ({"prompts": 2}, "prompts"),
+    ]:
+        with pytest.raises(RigError, match=what):
+            load_job(write(bad))
+    with pytest.raises(RigError, match="Name the job"):
+        load_job(None)
+
+
+def test_skinning_jobs_train_the_shipped_recipe_at_tiny_size(tmp_path):
+    """Backbone, then the shipped adapter recipe (explicit + pixel read, sharp repaints) on cached features."""
+    from viprig.models.skinning_backbone import SkinningBackbone, SkinningBackboneConfig
+    from viprig.models.skinning_predictor import SkinningPredictor
+    from viprig.train.skinning import SkinningAdaptersJob, SkinningBackboneJob
+    from viprig.train.skinning import train_backbone as train_skin
+    from viprig.train.skinning_adapters import train_adapters as train_skin_adapters
+
+    shape = tiny_backbone_config().shape
+    bb_cfg = SkinningBackboneConfig(shape=shape, dim=16, heads=2, joint_depth=1, hop_embed_dim=8)
+    bb_job = SkinningBackboneJob(model=bb_cfg, train=tiny_train(2), out=str(tmp_path / "bb"), num_points=32,
+                                 subsets_per_sample=1)  # fmt: skip
+    samples = fake_samples(3)
+    train_skin(bb_job, samples)
+    bb = load_pretrained(SkinningBackbone, tmp_path / "bb")
+    vis = VisualEncoder(tiny_visual_config())
+    save_pretrained(vis, vis.config, tmp_path / "vis", {})
+
+    def prompts(sample, view, seeds, repaint_seeds):  # random paint; the upper half of the mesh repainted
+        region = np.asarray(sample.mesh.vertices)[:, 1] > 0
+        return torch.rand(len(seeds) + len(repaint_seeds), 3, 32, 32), np.stack([region] * len(repaint_seeds))
+
+    job = SkinningAdaptersJob(train=tiny_train(3), backbone=str(tmp_path / "bb"), visual=str(tmp_path / "vis"),
+                              out=str(tmp_path / "ad"), num_points=32, points_per_step=16, prompts_per_sample=1,
+                              repaints_per_sample=1)  # fmt: skip
+    m = job.model
+    m.vis_dim = m.prompt_dim = 16
+    m.num_queries, m.resampler_depth, m.heads, m.gamma_hidden = 4, 1, 2, 8
+    summary = train_skin_adapters(job, samples, prompt_fn=prompts)
+    assert summary["num_examples"] == 3 * 2 and summary["steps"] == 3
+    pred = load_pretrained(SkinningPredictor, tmp_path / "ad")
+    assert (pred.config.variant, pred.config.spatial, pred.config.pixel_read) == ("explicit", True, True)
+    for k, v in bb.state_dict().items():  # the backbone did not move
+        assert torch.equal(pred.backbone.state_dict()[k], v), k
+    card = json.loads((tmp_path / "ad" / "config.json").read_text())["card"]
+    assert card["sources"] == {"backbone": job.backbone, "visual_encoder": job.visual, "variant": "explicit"}
+    feats = torch.load(tmp_path / "ad" / "features.pt", weights_only=False)
+    assert feats["point_rgb"][0].shape == (2, 32, 3) and feats["regions"][0].shape == (1, 32)
 
 
 DDP_SCRIPT = """
