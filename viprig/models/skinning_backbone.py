@@ -407,13 +407,8 @@ class SkinningBackbone(nn.Module):
         latents: torch.Tensor,
         *,
         context: torch.Tensor | None = None,
-        inject: Injection | None = None,
         chunk: int | None = None,
-        log: bool = False,
-        point_pos: torch.Tensor | None = None,
-        context_pos: torch.Tensor | None = None,
-        joint_pos: torch.Tensor | None = None,
-        prior: torch.Tensor | None = None,
+        **match,
     ) -> torch.Tensor:
         """Skinning weights for query points.
 
@@ -422,11 +417,9 @@ class SkinningBackbone(nn.Module):
             joints: (B, J, 9) joint inputs; hops (B, J, J); mask (B, J) bool.
             latents: (B, L, shape.dim) shape latents.
             context: (B, Nc, 6) points the joints attend to (None = the query points).
-            inject: adapter callables (None = plain backbone).
             chunk: points per chunk (None = one chunk).
-            log: return log-weights.
-            point_pos, context_pos, joint_pos: prompt-view positions for the injection (see `match`).
-            prior: (B, N, J) geometric-prior distances of the query points (see `match`).
+            **match: `match`'s other keywords (``inject``, ``log``, ``point_pos`` / ``context_pos`` /
+                ``joint_pos``, ``prior``).
 
         Returns:
             (B, N, J) weights or log-weights.
@@ -434,10 +427,7 @@ class SkinningBackbone(nn.Module):
         f_p = self.point_stream(points, latents, chunk=chunk)
         f_ctx = None if context is None else self.point_stream(context, latents, chunk=chunk)
         f_j = self.joint_stream(joints, hops, mask, latents)
-        return self.match(
-            f_p, f_j, mask, f_ctx=f_ctx, inject=inject, chunk=chunk, log=log, point_pos=point_pos,
-            context_pos=context_pos, joint_pos=joint_pos, prior=prior,
-        )  # fmt: skip
+        return self.match(f_p, f_j, mask, f_ctx=f_ctx, chunk=chunk, **match)
 
 
 def kl_loss(
