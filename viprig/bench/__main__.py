@@ -55,12 +55,11 @@ def _load_variants(root: Path, stage: str, names: tuple[str, ...]):
 def _splits(args) -> dict:
     from .cases import real_cases, real_train_cases, synth_cases
 
-    out = {
+    out = {} if args.real_only else {
         "SynthRig test": synth_cases("test", args.n_test),
         "zero-shot families": synth_cases("zeroshot", args.n_zeroshot),
-        "real artist rigs": real_cases(),
-        REAL_VAL: real_train_cases("val"),
-    }
+    }  # fmt: skip
+    out.update({"real artist rigs": real_cases(), REAL_VAL: real_train_cases("val")})
     for cases in out.values():
         for c in cases:
             c.prepare()
@@ -129,6 +128,8 @@ def run_skeleton(args, splits) -> None:
 def run_skinning(args, splits) -> None:
     from .. import load
     from ..baselines import bone_heat_weights, geodesic_prior, gvb_weights, prior_weights
+    from ..hub import load_pretrained
+    from ..models.skinning_backbone import SkinningBackbone
     from ..models.skinning_predictor import VARIANTS
     from ..pipeline import Rigger
     from . import skinning as skn
@@ -146,6 +147,9 @@ def run_skinning(args, splits) -> None:
         ),
         "backbone alone (Puppeteer-style, no prompt)": lambda c: backbone_only.predict_skinning(c.mesh, c.skeleton),
     }
+    for folder in args.backbone:  # other skinning backbones alone, e.g. one trained with the geometric prior
+        other = Rigger(skinning_model=load_pretrained(SkinningBackbone, folder))
+        methods[f"backbone alone: {Path(folder).name}"] = lambda c, r=other: r.predict_skinning(c.mesh, c.skeleton)
     riggers = {}
     models = {}  # label -> (model, level matching on)
     for name, model in _load_variants(Path(args.ablations), "skinning", INJECTIONS).items():
@@ -165,6 +169,9 @@ def run_skinning(args, splits) -> None:
             c.mesh, c.skeleton, c.rigidity_prompt, c.view
         )
     tables = _with_kinds(skn, methods, splits)
+    if args.real_only:
+        record("skinning, real rigs", tables, notes=args.note)
+        return
     rows = []
     for name, r in riggers.items():
         loc = skn.edit_locality(
@@ -194,10 +201,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--shipped", action="store_true", help="add a row for the shipped weights next to the ablations")
     p.add_argument("--note", action="append", default=[], help="a line to print under the section")
     p.add_argument(
+        "--real-only", action="store_true",
+        help="skinning only: the real-rig splits alone (21 artist rigs, real-train val), section 'skinning, real rigs'",
+    )  # fmt: skip
+    p.add_argument(
+        "--backbone", action="append", default=[], help="skinning: also a row for this skinning-backbone folder alone"
+    )
+    p.add_argument(
         "--only", action="append", default=[],
         help="skeleton: re-measure only the rows whose name contains this, keeping the section's other rows",
     )  # fmt: skip
     args = p.parse_args(argv)
+    if args.real_only and args.section != "skinning":
+        p.error("--real-only records its own section and goes with 'skinning' only")
     import torch
 
     torch.set_num_threads(max(1, int(os.environ.get("VIPRIG_THREADS", "1"))))
