@@ -41,10 +41,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .layers import Attention, Block, FeedForward, FourierEmbed
+from .layers import Block, FourierEmbed
 from .shape_encoder import ShapeEncoder, ShapeEncoderConfig
+from .skinning_layers import MAX_HOP, JointLayer, JPCALayer
 
-MAX_HOP = 9  # hop distances are clamped to 0..MAX_HOP (Puppeteer)
 JOINT_INPUT_DIM = 9  # parent xyz, joint xyz, mean child offset
 POINT_INPUT_DIM = 6  # xyz, normal
 
@@ -154,81 +154,6 @@ def joint_hops(skeleton) -> np.ndarray:
     return np.clip(skeleton.hop_distances(), 0, MAX_HOP).astype(np.int64)
 
 
-class HopBias(nn.Module):
-    """Graph-hop distance → additive per-head attention bias, times a learnable scale."""
-
-    def __init__(self, *, heads: int, embed_dim: int, scale_init: float) -> None:
-        super().__init__()
-        self.embed = nn.Embedding(MAX_HOP + 1, embed_dim)
-        self.proj = nn.Linear(embed_dim, heads)
-        self.scale = nn.Parameter(torch.tensor(float(scale_init)))
-
-    def forward(self, hops: torch.Tensor) -> torch.Tensor:  # (B, J, J) long -> (B, H, J, J)
-        b = self.proj(self.embed(hops.clamp(0, MAX_HOP)))  # (B, J, J, H)
-        return self.scale * b.permute(0, 3, 1, 2)
-
-
-class JointLayer(nn.Module):
-    """Hop-biased joint self-attention then joint→shape cross-attention (each with its FFN)."""
-
-    def __init__(self, cfg: SkinningBackboneConfig) -> None:
-        super().__init__()
-        self.hop = HopBias(heads=cfg.heads, embed_dim=cfg.hop_embed_dim, scale_init=cfg.hop_scale_init)
-        self.self_block = Block(dim=cfg.dim, heads=cfg.heads, ff_mult=cfg.ff_mult)
-        self.shape_block = Block(dim=cfg.dim, heads=cfg.heads, context_dim=cfg.shape.dim, ff_mult=cfg.ff_mult)
-
-    def forward(self, f_j: torch.Tensor, hops: torch.Tensor, mask: torch.Tensor, latents: torch.Tensor) -> torch.Tensor:
-        f_j = self.self_block(f_j, bias=self.hop(hops), key_mask=mask)
-        return self.shape_block(f_j, latents)
-
-
-class JPCALayer(nn.Module):
-    """One Joint–Point Cross-Attention step: joints read all points, then points read the joints."""
-
-    def __init__(self, cfg: SkinningBackboneConfig) -> None:
-        super().__init__()
-        self.heads = cfg.heads
-        self.j_norm = nn.LayerNorm(cfg.dim)
-        self.p_ctx_norm = nn.LayerNorm(cfg.dim)
-        self.j2p = Attention(dim=cfg.dim, heads=cfg.heads)
-        self.j_ff = FeedForward(dim=cfg.dim, mult=cfg.ff_mult)
-        self.p2j = Block(dim=cfg.dim, heads=cfg.heads, context_dim=cfg.dim, ff_mult=cfg.ff_mult)
-
-    def joints_from_points(self, f_j: torch.Tensor, point_chunks: Iterator[torch.Tensor]) -> torch.Tensor:
-        """Joint→point attention with an online softmax over point chunks (exact for any chunking).
-
-        Args:
-            f_j: (B, J, D) joint features.
-            point_chunks: iterator of (B, n, D) point-feature chunks covering the context set.
-
-        Returns:
-            (B, J, D) updated joint features.
-        """
-        B, J, D = f_j.shape
-        H = self.heads
-        q = self.j2p.to_q(self.j_norm(f_j)).view(B, J, H, -1).transpose(1, 2)  # (B, H, J, d)
-        q = q * q.shape[-1] ** -0.5
-        m = torch.full((B, H, J, 1), -torch.inf, dtype=q.dtype, device=q.device)  # running max
-        denom = torch.zeros_like(m)
-        acc = torch.zeros_like(q)  # (B, H, J, d)
-        for f_p in point_chunks:
-            k, v = self.j2p.context_kv(self.p_ctx_norm(f_p))  # (B, H, n, d)
-            s = q @ k.transpose(-1, -2)  # (B, H, J, n)
-            m_new = torch.maximum(m, s.amax(-1, keepdim=True))
-            p = torch.exp(s - m_new)
-            corr = torch.exp(m - m_new)
-            denom = denom * corr + p.sum(-1, keepdim=True)
-            acc = acc * corr + p @ v
-            m = m_new
-        out = (acc / denom).transpose(1, 2).reshape(B, J, D)
-        f_j = f_j + self.j2p.to_out(out)
-        return f_j + self.j_ff(f_j)
-
-    def points_from_joints(self, f_p: torch.Tensor, f_j: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """(B, n, D) points attend to (B, J, D) joints (padding masked) → (B, n, D)."""
-        return self.p2j(f_p, f_j, key_mask=mask)
-
-
 class SkinningBackbone(nn.Module):
     """Puppeteer-style point–joint matcher producing per-point skinning weights.
 
@@ -250,8 +175,13 @@ class SkinningBackbone(nn.Module):
             for _ in range(cfg.point_depth)
         )
         self.joint_embed = FourierEmbed(in_dim=JOINT_INPUT_DIM, dim=cfg.dim, num_freqs=cfg.joint_freqs)
-        self.joint_layers = nn.ModuleList(JointLayer(cfg) for _ in range(cfg.joint_depth))
-        self.jpca = nn.ModuleList(JPCALayer(cfg) for _ in range(cfg.jpca_depth))
+        joint = {"dim": cfg.dim, "heads": cfg.heads, "ff_mult": cfg.ff_mult}
+        self.joint_layers = nn.ModuleList(
+            JointLayer(**joint, shape_dim=cfg.shape.dim, hop_embed_dim=cfg.hop_embed_dim,
+                       hop_scale_init=cfg.hop_scale_init)
+            for _ in range(cfg.joint_depth)
+        )  # fmt: skip
+        self.jpca = nn.ModuleList(JPCALayer(**joint) for _ in range(cfg.jpca_depth))
         self.logit_scale = nn.Parameter(torch.tensor(float(cfg.logit_scale_init)))
         if cfg.prior:  # only then: the shipped backbone's weights load strictly
             self.prior_log_scale = nn.Parameter(torch.tensor(math.log(1.0 / cfg.prior_sigma)))
