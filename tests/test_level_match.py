@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from viprig.hub import load_pretrained, save_pretrained
 from viprig.models.level_match import LEVEL_BANDS, match_levels, normalized_entropy, spread_levels
 from viprig.models.skinning_predictor import SkinningPredictor
 from viprig.skeleton import Skeleton
