@@ -33,10 +33,9 @@ from scipy import ndimage
 from scipy.sparse.csgraph import dijkstra
 
 from ..errors import RigError
-from .bone_heat import joint_segments, segment_projection
+from .bone_heat import joint_distances
+from .gvb import voxel_graph
 
-# 13 of the 26 neighbour offsets (the other 13 are their negatives): each undirected edge once
-_HALF = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) > (0, 0, 0)])
 _CORNERS = np.array([(i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1)])
 # softmax temperature of `prior_weights` (AABB-diagonal units), chosen on the real-train *train* split only
 # (188 rigs, resolution 40): mean L1 0.768 / 0.763 / 0.761 / 0.769 / 0.930 at σ = 0.001 / 0.002 / 0.003 / 0.005 /
@@ -92,30 +91,20 @@ def _solid(V: np.ndarray, F: np.ndarray, resolution: int, winding: bool) -> tupl
     return origin, h, solid
 
 
-def _graph(solid: np.ndarray, h: float, seeds: list[tuple[np.ndarray, np.ndarray]]) -> sp.csr_matrix:
-    """Directed graph: solid voxels (both directions, 26 neighbours) plus one source node per joint → its seeds."""
-    shape = np.array(solid.shape)
-    node = np.full(solid.shape, -1, np.int64)
-    cells = np.argwhere(solid)
-    n = len(cells)
-    node[tuple(cells.T)] = np.arange(n)
-    src, dst, wts = [], [], []
-    for off in _HALF:
-        nb = cells + off
-        ok = ((nb >= 0) & (nb < shape)).all(1)
-        tgt = np.full(n, -1, np.int64)
-        tgt[ok] = node[tuple(nb[ok].T)]
-        keep = np.flatnonzero(tgt >= 0)
-        step = np.full(len(keep), h * float(np.linalg.norm(off)))
-        src += [keep, tgt[keep]]
-        dst += [tgt[keep], keep]
-        wts += [step, step]
+def _graph(solid: np.ndarray, h: float, seeds: list[tuple[np.ndarray, np.ndarray]]) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Directed graph: GVB's 26-neighbour graph over the solid voxels, both ways, plus one source node per joint
+    with edges to its seeds; and the node index of every grid cell (-1 outside the solid)."""
+    grid, node = voxel_graph(solid, h)  # each undirected voxel pair once
+    n = grid.shape[0]
+    both = (grid + grid.T).tocoo()
+    src, dst, wts = [both.row], [both.col], [both.data]
     for j, (s, d) in enumerate(seeds):
         src.append(np.full(len(s), n + j))
         dst.append(s)
         wts.append(np.maximum(d, 1e-9))  # csgraph drops explicit zeros: keep a seed at distance 0 an edge
     m = n + len(seeds)
-    return sp.csr_matrix((np.concatenate(wts), (np.concatenate(src), np.concatenate(dst))), shape=(m, m))
+    graph = sp.csr_matrix((np.concatenate(wts), (np.concatenate(src), np.concatenate(dst))), shape=(m, m))
+    return graph, node
 
 
 def geodesic_prior(
@@ -156,11 +145,7 @@ def geodesic_prior(
     cells = np.argwhere(solid)
     n = len(cells)
     centres = origin + (cells + 0.5) * h
-    a, b, owner = joint_segments(skeleton, leaf_tip=leaf_tip)
-    d_seg, _ = segment_projection(centres, a, b)  # (n, S)
-    d_joint = np.full((n, J), np.inf)
-    for k, j in enumerate(owner):
-        np.minimum(d_joint[:, j], d_seg[:, k], out=d_joint[:, j])
+    d_joint, _ = joint_distances(centres, skeleton, leaf_tip=leaf_tip)  # (n, J) to each joint's owned segments
     seeds = []
     for j in range(J):
         s = np.flatnonzero(d_joint[:, j] <= 0.87 * h)  # the segment passes through (or by a corner of) the voxel
@@ -168,10 +153,8 @@ def geodesic_prior(
             s = np.array([int(d_joint[:, j].argmin())])
         seeds.append((s, d_joint[s, j]))
     diag = float(np.linalg.norm(V.max(0) - V.min(0)))
-    graph = _graph(solid, h, seeds)
+    graph, node = _graph(solid, h, seeds)
     dist = dijkstra(graph, directed=True, indices=np.arange(n, n + J), limit=limit * diag)[:, :n]  # (J, n)
-    node = np.full(solid.shape, -1, np.int64)
-    node[tuple(cells.T)] = np.arange(n)
     base = np.floor((V - origin) / h - 0.5).astype(np.int64)
     corner = np.clip(base[:, None, :] + _CORNERS[None], 0, np.array(solid.shape) - 1)  # (V, 8, 3)
     cnode = node[corner[..., 0], corner[..., 1], corner[..., 2]]  # (V, 8)
@@ -186,11 +169,7 @@ def geodesic_prior(
     lone = np.flatnonzero(~reached.any(1))
     D[~reached] = limit * diag  # beyond the limit (or in another part): far, clamped
     if len(lone):  # no joint reached it (a separate, boneless part): straight lines, so the row keeps an order
-        d_s, _ = segment_projection(V[lone], a, b)
-        d_eu = np.full((len(lone), J), np.inf)
-        for k, j in enumerate(owner):
-            np.minimum(d_eu[:, j], d_s[:, k], out=d_eu[:, j])
-        D[lone] = d_eu
+        D[lone] = joint_distances(V[lone], skeleton, leaf_tip=leaf_tip)[0]
     return (D / diag).astype(np.float32)
 
 

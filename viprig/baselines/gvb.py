@@ -46,7 +46,7 @@ def _volume_voxels(V: np.ndarray, F: np.ndarray, resolution: int) -> tuple[np.nd
     return origin, h, shape, (inside | boundary).reshape(tuple(shape))
 
 
-def _grid_graph(volume: np.ndarray, h: float) -> tuple[sp.csr_matrix, np.ndarray]:
+def voxel_graph(volume: np.ndarray, h: float) -> tuple[sp.csr_matrix, np.ndarray]:
     """26-neighbour graph over volume voxels; returns (graph, node index per grid cell or -1)."""
     shape = np.array(volume.shape)
     node = np.full(volume.shape, -1, dtype=np.int64)
@@ -102,7 +102,7 @@ def gvb_weights(
     if J == 1:
         return np.ones((len(V), 1), np.float32)
     origin, h, shape, volume = _volume_voxels(V, F, resolution)
-    graph, node = _grid_graph(volume, h)
+    graph, node = voxel_graph(volume, h)
     cells = np.argwhere(volume)
     centres = origin + (cells + 0.5) * h
 
