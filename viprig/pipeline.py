@@ -233,19 +233,20 @@ class Rigger:
 
         model, c = self.skinning_model, self.config
         predictor = model if isinstance(model, SkinningPredictor) else None
+        backbone = predictor.backbone if predictor is not None else model
         prior = None
-        if (predictor.backbone if predictor is not None else model).config.prior:  # the shipped backbone has none
+        if backbone.config.prior:  # the shipped backbone has none
             from .baselines.geodesic_prior import geodesic_prior
 
             progress(0.2, "geometric prior")
             prior = geodesic_prior(vertices, np.asarray(mesh.faces), skeleton)
         progress(0.3, "encoding the shape")
         with torch.inference_mode():
-            latents = _shape_latents(predictor.backbone if predictor is not None else model, mesh)
+            latents = _shape_latents(backbone, mesh)
             tokens = self._prompt_tokens(None if paint is None or predictor is None else _image_tensor(paint.image))
             progress(0.5, "predicting weights")
             normals = np.asarray(mesh.vertex_normals, np.float32)
-            net = model if tokens is not None or predictor is None else predictor.backbone
+            net = model if tokens is not None else backbone
             positions = levels = None
             if tokens is not None:
                 positions = predictor.prepare(mesh, skeleton, paint, buffers)

@@ -96,17 +96,27 @@ class RealExamples:
         return out
 
 
+def pad_joints(joints: Sequence[np.ndarray], hops: Sequence[np.ndarray]) -> dict[str, np.ndarray]:
+    """Per-sample joint inputs (J_b, 9) and hops (J_b, J_b), zero-padded to the largest J, with a mask (B, J)."""
+    J, B = max(len(j) for j in joints), len(joints)
+    out = {"joints": np.zeros((B, J, 9), np.float32), "hops": np.zeros((B, J, J), np.int64),
+           "mask": np.zeros((B, J), bool)}  # fmt: skip
+    for b, (j, h) in enumerate(zip(joints, hops, strict=True)):
+        n = len(j)
+        out["joints"][b, :n], out["hops"][b, :n, :n], out["mask"][b, :n] = j, h, True
+    return out
+
+
 def stack_examples(examples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
     """Examples of one batch, joints zero-padded to the largest J with a mask (B, J)."""
-    J = max(len(e["joints"]) for e in examples)
-    B, N = len(examples), len(examples[0]["points"])
-    out = {"joints": np.zeros((B, J, 9), np.float32), "hops": np.zeros((B, J, J), np.int64),
-           "mask": np.zeros((B, J), bool), "target": np.zeros((B, N, J), np.float32)}  # fmt: skip
+    out = pad_joints([e["joints"] for e in examples], [e["hops"] for e in examples])
+    B, J = out["mask"].shape
+    N = len(examples[0]["points"])
+    out["target"] = np.zeros((B, N, J), np.float32)
     if "prior" in examples[0]:
         out["prior"] = np.zeros((B, N, J), np.float32)
     for b, e in enumerate(examples):
         n = len(e["joints"])
-        out["joints"][b, :n], out["hops"][b, :n, :n], out["mask"][b, :n] = e["joints"], e["hops"], True
         out["target"][b, :, :n] = e["target"]
         if "prior" in out:
             out["prior"][b, :, :n] = e["prior"]

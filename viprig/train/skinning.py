@@ -48,7 +48,7 @@ from ..models.skinning_predictor import SkinningPredictorConfig
 from .adapters import AdapterJob
 from .common import fit_and_save, load_skin_samples, sample_seed
 from .loop import Dist, TrainConfig, init_distributed, seed_everything_for_job
-from .skin_data import RealExamples, cached_prior, real_example_count, stack_examples
+from .skin_data import RealExamples, cached_prior, pad_joints, real_example_count, stack_examples
 
 # (sample, view, seeds, repaint_seeds) -> (images (P + R, 3, H, W) in [0, 1], repainted regions (R, V) bool)
 PromptFn = Callable[[object, object, list[int], list[int]], tuple[torch.Tensor, np.ndarray]]
@@ -186,15 +186,8 @@ class SkinExamples:
 
     def joint_batch(self, sample_ids: Sequence[int]) -> dict[str, torch.Tensor]:
         """Padded joints (B, J, 9), hops (B, J, J) and mask (B, J)."""
-        J = max(len(self.joints[s]) for s in sample_ids)
-        B = len(sample_ids)
-        joints = np.zeros((B, J, 9), np.float32)
-        hops = np.zeros((B, J, J), np.int64)
-        mask = np.zeros((B, J), bool)
-        for b, s in enumerate(sample_ids):
-            n = len(self.joints[s])
-            joints[b, :n], hops[b, :n, :n], mask[b, :n] = self.joints[s], self.hops[s], True
-        return {"joints": torch.from_numpy(joints), "hops": torch.from_numpy(hops), "mask": torch.from_numpy(mask)}
+        padded = pad_joints([self.joints[s] for s in sample_ids], [self.hops[s] for s in sample_ids])
+        return {k: torch.from_numpy(v) for k, v in padded.items()}
 
     def target(self, s: int, verts: np.ndarray, J: int) -> np.ndarray:
         """(N, J) ground-truth rows, zero-padded to J joints."""
