@@ -117,3 +117,28 @@ def real_train_cases(split: str = "val", limit: int | None = None) -> list[Case]
 
     rigs = load_real_rigs(split=split, limit=limit)
     return [Case(r.name, r.mesh, r.skeleton, r.weights, [r.skeleton], 0, kind=r.kind) for r in rigs]
+
+
+def by_kind(results: list, cases: list[Case]) -> dict[str, dict]:
+    """`metrics.aggregate` of per-case results grouped by ``case.kind`` (empty when no case has a kind)."""
+    from .. import metrics
+
+    kinds = sorted({c.kind for c in cases if c.kind})
+    return {k: metrics.aggregate([r for r, c in zip(results, cases) if c.kind == k]) for k in kinds}
+
+
+def kind_table(results: dict[str, dict], columns: dict[str, str]) -> dict:
+    """Rows per (kind, method), methods side by side within a kind, from an ``evaluate``'s ``by_kind``.
+
+    Args:
+        results: ``{method: aggregate}`` with a ``by_kind`` entry each.
+        columns: ``{aggregate key: column name}`` of the metrics to show, in order.
+    """
+    kinds = sorted({k for r in results.values() for k in r.get("by_kind", {})})
+    rows = [
+        [k, m, *(a.get(key) for key in columns), a["failures"], a["n"]]
+        for k in kinds
+        for m, r in results.items()
+        if (a := r.get("by_kind", {}).get(k)) is not None
+    ]
+    return {"columns": ["kind", "method", *columns.values(), "failures", "n"], "rows": rows}

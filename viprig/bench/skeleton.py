@@ -11,8 +11,8 @@ from tqdm import tqdm
 from .. import metrics
 from ..errors import RigError
 from ..skeleton import Skeleton
-from .cases import Case
-from .skinning import by_kind
+from .cases import Case, by_kind
+from .cases import kind_table as cases_kind_table
 
 Method = Callable[[Case], Skeleton]
 
@@ -57,15 +57,8 @@ def table(results: dict[str, dict]) -> dict:
 
 
 def kind_table(results: dict[str, dict]) -> dict:
-    """Rows per (kind, method), methods side by side within a kind, from `evaluate`'s ``by_kind``."""
-    kinds = sorted({k for r in results.values() for k in r.get("by_kind", {})})
-    rows = [
-        [k, m, a.get("j2j"), a.get("j2b"), a.get("b2b"), a["failures"], a["n"]]
-        for k in kinds
-        for m, r in results.items()
-        if (a := r.get("by_kind", {}).get(k)) is not None
-    ]
-    return {"columns": ["kind", "method", "CD-J2J %", "CD-J2B %", "CD-B2B %", "failures", "n"], "rows": rows}
+    """Rows per (kind, method) from `evaluate`'s ``by_kind``: CD-J2J, CD-J2B, CD-B2B."""
+    return cases_kind_table(results, {"j2j": "CD-J2J %", "j2b": "CD-J2B %", "b2b": "CD-B2B %"})
 
 
 def backbone_with_guidance(model):

@@ -10,27 +10,15 @@ from tqdm import tqdm
 
 from .. import metrics
 from ..errors import RigError
-from .cases import Case
+from .cases import Case, by_kind
+from .cases import kind_table as cases_kind_table
 
 Method = Callable[[Case], np.ndarray]
 
 
-def by_kind(results: list, cases: list[Case]) -> dict[str, dict]:
-    """`metrics.aggregate` of per-case results grouped by ``case.kind`` (empty when no case has a kind)."""
-    kinds = sorted({c.kind for c in cases if c.kind})
-    return {k: metrics.aggregate([r for r, c in zip(results, cases) if c.kind == k]) for k in kinds}
-
-
 def kind_table(results: dict[str, dict]) -> dict:
-    """Rows per (kind, method), methods side by side within a kind, from `evaluate`'s ``by_kind``."""
-    kinds = sorted({k for r in results.values() for k in r.get("by_kind", {})})
-    rows = [
-        [k, m, a.get("precision"), a.get("recall"), a.get("l1"), a["failures"], a["n"]]
-        for k in kinds
-        for m, r in results.items()
-        if (a := r.get("by_kind", {}).get(k)) is not None
-    ]
-    return {"columns": ["kind", "method", "precision", "recall", "L1", "failures", "n"], "rows": rows}
+    """Rows per (kind, method) from `evaluate`'s ``by_kind``: precision, recall, L1."""
+    return cases_kind_table(results, {"precision": "precision", "recall": "recall", "l1": "L1"})
 
 
 def evaluate(methods: dict[str, Method], cases: list[Case], desc: str) -> dict[str, dict]:
