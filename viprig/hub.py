@@ -176,19 +176,31 @@ def save_config_file(config: Any, path: str | os.PathLike) -> Path:
     return path
 
 
+def read_json_object(path: str | os.PathLike, what: str) -> dict:
+    """A JSON file that must hold one object (a config file, a recipe).
+
+    Args:
+        path: the file; what: what it should hold, for the messages ("a recipe", "a PipelineConfig").
+
+    Raises:
+        RigError: when the file cannot be read or parsed, or holds something other than an object.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise RigError(f"Cannot read {what} from {path}: {err}.") from err
+    if not isinstance(data, dict):
+        raise RigError(f"{path} does not hold {what} (expected a JSON object).")
+    return data
+
+
 def load_config_file(config_class: type[C], path: str | os.PathLike) -> C:
     """The dataclass config `save_config_file` wrote.
 
     Raises:
         RigError: when the file cannot be read or has fields the dataclass does not.
     """
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise RigError(f"Cannot read {config_class.__name__} from {path}: {err}.") from err
-    if not isinstance(data, dict):
-        raise RigError(f"{path} does not hold a {config_class.__name__} (expected a JSON object).")
-    return config_from_dict(config_class, data)
+    return config_from_dict(config_class, read_json_object(path, f"a {config_class.__name__}"))
 
 
 def load_config(config_class: type[C], directory: str | os.PathLike) -> C:

@@ -295,15 +295,9 @@ def read_recipe(path: str | os.PathLike) -> dict:
     Raises:
         RigError: when the file cannot be read or is not a JSON object.
     """
-    from ..errors import RigError
+    from ..hub import read_json_object
 
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise RigError(f"Cannot read the recipe {path}: {err}.") from err
-    if not isinstance(data, dict):
-        raise RigError(f"{path} does not hold a recipe (expected a JSON object of job fields).")
-    return data
+    return read_json_object(path, "a recipe")
 
 
 def check_fields(cls: type, data: dict, where: str = "") -> None:
