@@ -58,11 +58,21 @@ def _skeleton_backbone():
     return SkeletonBackbone(cfg.model)
 
 
-def _skinning_backbone():
+def _skinning_backbone(prior: bool = False):
     from viprig.models.skinning_backbone import SkinningBackbone
 
     _, cfg = load_job(job="skinning-backbone", overrides=TINY["skinning-backbone"])
+    cfg.model.prior = prior
     return SkinningBackbone(cfg.model)
+
+
+def _backbone_has_prior(folder: str) -> bool:
+    """Whether the backbone recipe that writes ``folder`` has the geometric prior (the adapters inherit it)."""
+    for p in RECIPES:
+        raw = json.loads(p.read_text())
+        if raw["job"] == "skinning-backbone" and raw.get("out") == folder:
+            return bool(raw["model"].get("prior", False))
+    return False
 
 
 def _skin_inputs(B: int = 2, N: int = 24, J: int = 5) -> dict:
@@ -121,7 +131,7 @@ def build(name: str, cfg) -> tuple[torch.nn.Module, list[torch.nn.Parameter], di
     if name == "skinning-adapters":
         from viprig.train.skinning_adapters import AdapterLoss, build_predictor
 
-        pred = build_predictor(cfg, _skinning_backbone())
+        pred = build_predictor(cfg, _skinning_backbone(prior=_backbone_has_prior(cfg.backbone)))
         x = _skin_inputs()
         with torch.no_grad():  # cached by the job: the frozen streams' features
             lat = pred.backbone.encode_shape(x["surface"])
@@ -135,6 +145,8 @@ def build(name: str, cfg) -> tuple[torch.nn.Module, list[torch.nn.Parameter], di
             batch["joint_pos"] = torch.rand(2, f_j.shape[1], pos_dim, generator=g) * 2 - 1
         if cfg.repaint_weight != 1.0:
             batch["point_weight"] = 1 + torch.rand(2, f_p.shape[1], generator=g)
+        if pred.backbone.config.prior:  # cached by the job for a prior backbone: each point's distances
+            batch["prior"] = torch.rand(*x["target"].shape, generator=g) * 0.4
         return AdapterLoss(pred), pred.trainable_parameters(), batch
     raise AssertionError(f"no tiny builder for job {name!r}")
 

@@ -3,6 +3,7 @@ through the predictor, `predict_weights`, the Rigger and the backbone job (tiny 
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from _tiny_models import batch, tiny_config
+from _tiny_models import VIS_DIM, batch, tiny_config
 from _tiny_train import fake_samples, tiny_train
 
 from viprig.baselines.geodesic_prior import SIGMA, geodesic_prior
@@ -232,3 +233,93 @@ def test_backbone_job_trains_with_the_prior_and_real_rigs_and_resumes(tmp_path):
     resumed = load_pretrained(SkinningBackbone, tmp_path / "b")
     for (k, p), q in zip(m.state_dict().items(), resumed.state_dict().values()):
         torch.testing.assert_close(p, q, atol=1e-5, rtol=1e-4, msg=k)
+
+
+# ---------------------------------------------------------------------------------- the adapter job
+
+
+def _adapter_parts(tmp_path, prior: bool) -> tuple[str, str]:
+    """A tiny frozen backbone (with or without the prior) and visual encoder saved under ``tmp_path``."""
+    from viprig.hub import save_pretrained
+    from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
+
+    torch.manual_seed(0)
+    bb = SkinningBackbone((prior_config() if prior else tiny_config()).backbone)
+    vis = VisualEncoder(VisualEncoderConfig(image_size=32, patch_size=8, hidden_size=VIS_DIM, num_layers=1, heads=2))
+    save_pretrained(bb, bb.config, tmp_path / "bb")
+    save_pretrained(vis, vis.config, tmp_path / "vis")
+    return str(tmp_path / "bb"), str(tmp_path / "vis")
+
+
+def _fake_prompts(s, view, seeds, repaint_seeds):
+    """Seeded random images; each repaint makes the upper half of the mesh rigid."""
+    images = [torch.rand(3, 32, 32, generator=torch.Generator().manual_seed(k)) for k in [*seeds, *repaint_seeds]]
+    region = np.asarray(s.mesh.vertices)[:, 1] > 0
+    return torch.stack(images), np.stack([region] * len(repaint_seeds))
+
+
+def _adapter_job(parts: tuple[str, str], out, **kw):
+    from viprig.train.skinning import SkinningAdaptersJob
+
+    backbone, visual = parts
+    return SkinningAdaptersJob(
+        model=tiny_config("explicit", spatial=True, pixel_read=True), train=tiny_train(2), backbone=backbone,
+        visual=visual, out=str(out), max_samples=0, num_points=32, prompts_per_sample=1, repaints_per_sample=1,
+        points_per_step=16, **kw,
+    )  # fmt: skip
+
+
+def _first_loss(out) -> float:
+    return json.loads((out / "log.jsonl").read_text().splitlines()[0])["loss"]
+
+
+def test_adapter_job_caches_and_trains_with_the_prior(tmp_path):
+    from viprig.train.loop import Dist
+    from viprig.train.skinning_adapters import train_adapters
+
+    samples = fake_samples(2)
+    parts = _adapter_parts(tmp_path, prior=True)
+    summary = train_adapters(_adapter_job(parts, tmp_path / "a"), samples, d=Dist(), prompt_fn=_fake_prompts)
+    assert summary["steps"] == 2 and np.isfinite(summary["final_loss"])
+    assert len(list((tmp_path / "a" / "prior-cache").glob("*.npy"))) == 2
+    feats = torch.load(tmp_path / "a" / "features.pt", weights_only=False)
+    assert feats["stamp"]["prior"] == "geodesic_prior/v1"
+    for i, s in enumerate(samples):  # the prior of the whole mesh at the cached vertex subset
+        verts = np.random.default_rng([0, i]).choice(len(s.mesh.vertices), 32, replace=len(s.mesh.vertices) < 32)
+        want = geodesic_prior(s.mesh.vertices, s.mesh.faces, s.skeleton)[verts]
+        np.testing.assert_array_equal(feats["prior"][i].numpy(), want.astype(np.float32))
+
+    # the cached prior reaches the loss: the same cache gives the same first loss, a changed prior another
+    for name, scale in (("same", 1.0), ("changed", 0.0)):
+        (tmp_path / name).mkdir()
+        changed = {**feats, "prior": [p * scale for p in feats["prior"]]}
+        torch.save(changed, tmp_path / name / "features.pt")
+        train_adapters(_adapter_job(parts, tmp_path / name), samples, d=Dist(), prompt_fn=_fake_prompts)
+    assert _first_loss(tmp_path / "same") == _first_loss(tmp_path / "a")
+    assert _first_loss(tmp_path / "changed") != pytest.approx(_first_loss(tmp_path / "a"))
+
+
+def test_adapter_job_without_the_prior_keeps_its_cache_stamp(tmp_path):
+    from viprig.train.loop import Dist
+    from viprig.train.skinning_adapters import train_adapters
+
+    parts = _adapter_parts(tmp_path, prior=False)
+    train_adapters(_adapter_job(parts, tmp_path / "a"), fake_samples(2), d=Dist(), prompt_fn=_fake_prompts)
+    feats = torch.load(tmp_path / "a" / "features.pt", weights_only=False)
+    assert feats["stamp"] == {"backbone": parts[0], "visual": parts[1], "data": "data/synthrig", "n": 2, "seed": 0,
+                              "prompts": 1, "points": 32, "repaints": 1, "format": 3}  # fmt: skip
+    assert "prior" not in feats and not (tmp_path / "a" / "prior-cache").exists()
+
+
+def test_adapter_job_adds_augmented_real_rigs(tmp_path):
+    from viprig.train.loop import Dist
+    from viprig.train.skinning_adapters import train_adapters
+
+    rigs = _real_rigs()
+    parts = _adapter_parts(tmp_path, prior=True)
+    job = _adapter_job(parts, tmp_path / "a", real_fraction=0.5)
+    summary = train_adapters(job, fake_samples(2), d=Dist(), prompt_fn=_fake_prompts, real=rigs)
+    assert summary["num_examples"] == (2 + 2) * 2 and summary["steps"] == 2
+    feats = torch.load(tmp_path / "a" / "features.pt", weights_only=False)
+    assert feats["stamp"]["real"] == {"root": "", "rigs": 2, "count": 2} and len(feats["prior"]) == 4
+    assert feats["f_j"][3].shape[0] == rigs[1].skeleton.num_joints  # sample 3 is an augmentation of rig 1

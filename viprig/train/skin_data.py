@@ -96,6 +96,28 @@ class RealExamples:
         return out
 
 
+def augmented_rigs(rigs: Sequence, count: int, seed: int, first: int) -> list:
+    """``count`` fixed augmentations of real rigs, as samples of the adapter job (whose features are cached).
+
+    Sample k is `augment` of rig ``k mod R`` with the seed of global sample ``first + k``, the seed
+    `RealExamples` gives its example of that index.
+
+    Args:
+        rigs: `viprig.real_rigs.RealRig` list (model frame).
+        count: how many.
+        seed: the run seed.
+        first: the global index of sample 0 (the number of SynthRig samples before it).
+
+    Returns:
+        The augmented `RealRig` list.
+    """
+    from ..real_rigs import augment
+
+    if count and not rigs:
+        raise ValueError(f"{count} real samples asked for but there are no real rigs")
+    return [augment(rigs[k % len(rigs)], sample_seed(seed, first + k)) for k in range(count)]
+
+
 def pad_joints(joints: Sequence[np.ndarray], hops: Sequence[np.ndarray]) -> dict[str, np.ndarray]:
     """Per-sample joint inputs (J_b, 9) and hops (J_b, J_b), zero-padded to the largest J, with a mask (B, J)."""
     J, B = max(len(j) for j in joints), len(joints)

@@ -107,6 +107,13 @@ class SkinningAdaptersJob(AdapterJob):
         repaint_target: where a repainted row becomes one-hot: ``truth`` (the ground truth's strongest joint)
             or ``current`` (the frozen backbone's, i.e. the current result an explicit model can only sharpen;
             against ``truth`` such a model learns to hedge wherever the two disagree).
+        real_fraction: share of the cached samples that are augmented real train rigs (0 = SynthRig only; < 1);
+            each is one fixed `viprig.real_rigs.augment` of a rig (the features are cached), prompted like a
+            SynthRig sample from its own ground-truth weights.
+        real_root: the real-rigs-train folder ("" = `viprig.real_rigs.REAL_TRAIN`); its ``train`` split is used.
+
+    A backbone with the geometric prior (``config.prior``) gets each cached point's `cached_prior` distances,
+    computed once per mesh and cached on disk under ``out/prior-cache``.
     """
 
     model: SkinningPredictorConfig = field(
@@ -123,6 +130,8 @@ class SkinningAdaptersJob(AdapterJob):
     points_per_step: int = 1024
     repaint_weight: float = 16.0
     repaint_target: str = "current"
+    real_fraction: float = 0.0
+    real_root: str = ""
 
 
 # --------------------------------------------------------------------------------------------- data

@@ -4,7 +4,10 @@ The job config (`SkinningAdaptersJob`) and the examples (`SkinExamples`) live in
 the steps both adapter stages share in `viprig.train.adapters`. The frozen outputs (point and joint
 stream features of a fixed vertex subset per sample, point features as float16 to halve the cache, the
 `E_vis` tokens of every prompt and repaint, each point's and joint's position in the prompt view and the
-prompt's colour under it) are computed once and cached in ``out/features.pt``.
+prompt's colour under it) are computed once and cached in ``out/features.pt``; with a backbone that has the
+geometric prior, so are each cached point's prior distances (the per-mesh distances themselves are cached on
+disk under ``out/prior-cache``, so a rerun with another stamp does not recompute them). With
+``real_fraction > 0``, fixed augmentations of real train rigs join the SynthRig samples (`augmented_rigs`).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from .adapters import feature_stamp, load_frozen, sources
 from .common import cached_features, default_view, fit_and_save, load_skin_samples, sample_seed
 from .loop import Dist, init_distributed, seed_everything_for_job
 from .rigidity_prompts import default_rigidity_prompts, sharpen_rows
+from .skin_data import augmented_rigs, cached_prior, real_example_count
 from .skinning import PromptFn, SkinExamples, SkinningAdaptersJob
 
 REPAINT_TARGETS = ("truth", "current")
@@ -47,8 +51,11 @@ class AdapterLoss(nn.Module):
         point_pos: torch.Tensor | None = None,  # (B, N, pos_dim) (u, v, visible[, rgb]) in the prompt view
         joint_pos: torch.Tensor | None = None,  # (B, J, pos_dim)
         point_weight: torch.Tensor | None = None,  # (B, N) loss weight of each point
+        prior: torch.Tensor | None = None,  # (B, N, J) geometric-prior distances, with a backbone that has it
     ) -> torch.Tensor:
-        log_w = self.predictor.match(f_p, f_j, mask, prompt, log=True, point_pos=point_pos, joint_pos=joint_pos)
+        log_w = self.predictor.match(
+            f_p, f_j, mask, prompt, log=True, point_pos=point_pos, joint_pos=joint_pos, prior=prior
+        )
         return kl_loss(log_w, target, mask, point_weight)
 
 
@@ -81,6 +88,7 @@ def adapter_features(
     repaints_per_sample: int = 0,
     prompt_fn: PromptFn = default_rigidity_prompts,
     view_fn: Callable[[object], object] = default_view,
+    prior: Callable | None = None,
 ) -> dict:
     """Frozen outputs computed once per sample: point/joint features, targets, positions and E_vis tokens.
 
@@ -94,17 +102,21 @@ def adapter_features(
         repaints_per_sample: R, prompts per sample with one region repainted rigid.
         prompt_fn: ``(sample, view, seeds, repaint_seeds) -> (images, regions)`` (see `PromptFn`).
         view_fn: ``sample -> View`` the prompts are drawn in.
+        prior: ``sample -> (V, J)`` geometric-prior distances (`cached_prior`) for a backbone with the prior,
+            else None.
 
     Returns:
         ``{"f_p": [(N, D) float16], "f_j": [(J, D)], "target": [(N, J)], "point_pos": [(N, 3)],
         "joint_pos": [(J, 3)], "point_rgb": [(P + R, N, 3) float16], "joint_rgb": [(P + R, J, 3)],
         "regions": [(R, N) bool], "prompts": (S, P + R, M, C)}``; the ``rgb`` entries are each prompt's
-        colour under the point (`with_pixels`), read by ``pixel_read`` models.
+        colour under the point (`with_pixels`), read by ``pixel_read`` models; with ``prior`` also
+        ``"prior": [(N, J) float32]`` (full precision: the backbone multiplies it by a scale of a few hundred).
     """
     from ..prompts.positions import prompt_positions, with_pixels
 
-    ex = SkinExamples(samples, num_points, 1, seed)
+    ex = SkinExamples(samples, num_points, 1, seed, prior=prior)
     keys = ("f_p", "f_j", "target", "point_pos", "joint_pos", "point_rgb", "joint_rgb", "regions", "prompts")
+    keys += ("prior",) if prior is not None else ()
     out = {k: [] for k in keys}
     P, R = prompts_per_sample, repaints_per_sample
     for i, s in enumerate(tqdm(samples, desc="skinning features and prompts", leave=False)):
@@ -116,6 +128,8 @@ def adapter_features(
         out["f_p"].append(backbone.point_stream(pts, lat)[0].half())
         out["f_j"].append(backbone.joint_stream(jb["joints"], jb["hops"], jb["mask"], lat)[0])
         out["target"].append(torch.from_numpy(ex.target(i, verts, len(ex.joints[i]))))
+        if prior is not None:
+            out["prior"].append(torch.from_numpy(np.asarray(ex.priors[i][verts], np.float32)))
         view = view_fn(s)
         vpos, jpos = prompt_positions(s.mesh, s.skeleton, view)
         out["point_pos"].append(torch.from_numpy(vpos[verts]))
@@ -141,6 +155,7 @@ def train_adapters(
     d: Dist | None = None,
     prompt_fn: PromptFn = default_rigidity_prompts,
     view_fn: Callable[[object], object] = default_view,
+    real: Sequence | None = None,
 ) -> dict:
     """Train `R_skin` + adapters on a frozen backbone and save the whole predictor to ``job.out``.
 
@@ -152,6 +167,8 @@ def train_adapters(
         prompt_fn: ``(sample, view, seeds, repaint_seeds) -> (images, regions)`` (see `PromptFn`); the
             default renders GT rigidity maps and local rigid repaints (`default_rigidity_prompts`).
         view_fn: ``sample -> View`` the prompts are drawn in (default: `default_view`).
+        real: `RealRig` list for ``job.real_fraction > 0`` (default: the blended models of the ``train`` split
+            of ``job.real_root``).
 
     Returns:
         The training summary of `fit` plus ``num_examples`` and ``prepare_s``.
@@ -166,15 +183,28 @@ def train_adapters(
     if pred.config.vis_dim != visual.dim:
         raise ValueError(f"model.vis_dim={pred.config.vis_dim} but the visual encoder's width is {visual.dim}")
     P, R, N = job.prompts_per_sample, job.repaints_per_sample, job.num_points
-    stamp = feature_stamp(job, len(samples), points=N, repaints=R, format=3)
+    n_synth, n_real = len(samples), real_example_count(len(samples), job.real_fraction)
+    if n_real and real is None:
+        from ..real_rigs import REAL_TRAIN, load_real_rigs
+
+        real = load_real_rigs(job.real_root or REAL_TRAIN, split="train", rigid=False)
+    if n_real:
+        samples = [*samples, *augmented_rigs(real or [], n_real, job.train.seed, n_synth)]
+    prior = cached_prior(Path(job.out) / "prior-cache") if backbone.config.prior else None
+    # only what a run adds enters the stamp, so a SynthRig-only run without the prior keeps its old cache
+    extra = {"prior": "geodesic_prior/v1"} if prior is not None else {}
+    if n_real:
+        extra["real"] = {"root": str(job.real_root), "rigs": len(real), "count": n_real}
+    stamp = feature_stamp(job, len(samples), points=N, repaints=R, format=3, **extra)
     feats = cached_features(
         Path(job.out) / "features.pt", stamp,
         lambda: adapter_features(
             samples, backbone, visual, num_points=N, prompts_per_sample=P, seed=job.train.seed,
-            repaints_per_sample=R, prompt_fn=prompt_fn, view_fn=view_fn,
+            repaints_per_sample=R, prompt_fn=prompt_fn, view_fn=view_fn, prior=prior,
         ),
         d,
     )  # fmt: skip
+    has_prior = "prior" in feats
     spatial, pixel_read = pred.config.spatial, pred.config.pixel_read
     n_step = job.points_per_step if 0 < job.points_per_step < N else N
     owners: dict[int, torch.Tensor] = {}
@@ -186,7 +216,9 @@ def train_adapters(
         if s not in owners:
             with torch.no_grad():
                 f_j = feats["f_j"][s][None]
-                w = pred.backbone.match(feats["f_p"][s][None].float(), f_j, torch.ones(f_j.shape[:2], dtype=torch.bool))
+                d_s = feats["prior"][s][None] if has_prior else None
+                mask = torch.ones(f_j.shape[:2], dtype=torch.bool)
+                w = pred.backbone.match(feats["f_p"][s][None].float(), f_j, mask, prior=d_s)
             owners[s] = w[0].argmax(-1)
         return owners[s]
 
@@ -201,6 +233,7 @@ def train_adapters(
         target = torch.zeros(B, n_step, J)
         joint_pos = torch.zeros(B, J, pred.config.pos_dim)
         weight = torch.ones(B, n_step)
+        prior_d = torch.zeros(B, n_step, J) if has_prior else None  # padded joints are masked out
         for b, (s, k) in enumerate(picks):
             n = len(feats["f_j"][s])
             q = feats["target"][s][sel]
@@ -210,6 +243,8 @@ def train_adapters(
                 q = sharpen_rows(q, region, None if at is None else at[sel])
                 weight[b, region] = job.repaint_weight
             f_j[b, :n], mask[b, :n], target[b, :, :n] = feats["f_j"][s], True, q
+            if prior_d is not None:
+                prior_d[b, :, :n] = feats["prior"][s][sel]
             joint_pos[b, :n, :3] = feats["joint_pos"][s]
             if pixel_read:
                 joint_pos[b, :n, 3:] = feats["joint_rgb"][s][k].float()
@@ -228,11 +263,16 @@ def train_adapters(
             batch["joint_pos"] = joint_pos
         if job.repaint_weight != 1.0:
             batch["point_weight"] = weight
+        if prior_d is not None:
+            batch["prior"] = prior_d
         return batch
 
+    card = sources(job, variant=pred.config.variant)
+    if n_real:
+        card["sources"]["real_rigs"] = f"{len(real)} rigs, {n_real} augmented samples of {len(samples)}"
     return fit_and_save(
         job, AdapterLoss(pred), pred.trainable_parameters(), make_batch, len(samples) * (P + R), pred, pred.config,
-        d=d, resume=resume, prepare_s=time.perf_counter() - t_prep, card=sources(job, variant=pred.config.variant),
+        d=d, resume=resume, prepare_s=time.perf_counter() - t_prep, card=card,
     )  # fmt: skip
 
 
