@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +52,38 @@ def test_job_config_overrides(tmp_path):
     assert (cfg.split, cfg.data) == ("val", "D")
     with pytest.raises(ValueError):
         job_config(SkeletonBackboneJob, None, ["train.nope=1"])
+
+
+def test_backbone_job_mixes_real_rigs_and_starts_from_a_trained_backbone(tmp_path):
+    from viprig.real_rigs import REAL_TRAIN, augment, load_real_rigs
+    from viprig.tokenizer import SkeletonTokenizer
+    from viprig.train.common import sample_seed
+    from viprig.train.skeleton import init_backbone, real_samples
+
+    if not (REAL_TRAIN / "manifest.json").is_file():
+        pytest.skip("../shared/real-rigs-train is not here")
+    rigs = load_real_rigs(split="train", limit=2)
+    # example k is rig k mod R augmented with the seed of its global index, the same on every call
+    ex = real_samples(rigs, 3, seed=0, first=4)
+    ref = augment(rigs[0], sample_seed(0, 6)).sample()  # k = 2 → rig 0, global index 6
+    np.testing.assert_array_equal(ex[2].vertices, ref.vertices)
+    np.testing.assert_array_equal(ex[2].skeleton.joints, ref.skeleton.joints)
+    tok = SkeletonTokenizer()
+    assert tok.encode(ex[1].skeleton) == tok.encode(real_samples(rigs, 2, seed=0, first=4)[1].skeleton)
+
+    cfg = replace(tiny_backbone_config(), max_tokens=1024)  # real rigs have up to 53 joints
+    base = SkeletonBackboneJob(model=cfg, train=tiny_train(2), out=str(tmp_path / "base"))
+    train_backbone(base, fake_samples(2))
+    job = SkeletonBackboneJob(model=cfg, train=tiny_train(2, lr=0.0), out=str(tmp_path / "ft"), real_fraction=0.5,
+                              init_from=base.out)  # fmt: skip
+    summary = train_backbone(job, fake_samples(2), real=rigs)
+    assert summary["num_examples"] == 4  # 2 SynthRig + 2 real, all within max_tokens
+    start, tuned = load_pretrained(SkeletonBackbone, base.out), load_pretrained(SkeletonBackbone, job.out)
+    for (k, p), q in zip(start.state_dict().items(), tuned.state_dict().values()):
+        torch.testing.assert_close(p, q, msg=k)  # lr 0: the fine-tune keeps the weights it started from
+    assert "real_rigs" in (Path(job.out) / "README.md").read_text()
+    with pytest.raises(ValueError, match="init_from"):
+        init_backbone(SkeletonBackbone(replace(cfg, depth=cfg.depth + 1)), base.out)
 
 
 @pytest.mark.exact

@@ -1,7 +1,10 @@
 """Stage-1 training jobs (paper §3.1): ``skeleton-backbone`` here, ``skeleton-adapters`` in `skeleton_adapters`.
 
 - ``skeleton-backbone``: shape encoder + decoder trained geometry-only with next-token cross-entropy on
-  SynthRig skeletons (every rig variant of a mesh is a target, so the backbone learns their mixture).
+  SynthRig skeletons (every rig variant of a mesh is a target, so the backbone learns their mixture). With
+  ``real_fraction > 0`` (issue 19) that share of the examples are augmented artist rigs of the real-train
+  ``train`` split (`viprig.real_rigs`; rotation about +Y, stretch, pose jitter), each drawn once from its own
+  seed when the job starts; ``init_from`` fine-tunes a trained backbone instead of starting from scratch.
 - ``skeleton-adapters``: the backbone, its shape encoder and `E_vis` are frozen; only `R_skel` and the
   gated adapters train. The prompt of each example is the skeletal prompt of the very variant the loss
   trains on, so the prompt is what disambiguates the variants of one mesh.
@@ -40,6 +43,10 @@ class SkeletonBackboneJob:
         out: output folder (checkpoint, log, final model).
         split: data split to train on.
         max_samples: use only the first n samples (0: all).
+        real_fraction: share of the examples that are augmented real rigs (0 = SynthRig only; < 1).
+        real_root: the real-rigs-train folder ("" = `viprig.real_rigs.REAL_TRAIN`); its ``train`` split is used.
+        init_from: folder of a trained `SkeletonBackbone` or `SkeletonGenerator` whose backbone weights start
+            this one ("" = random init); its architecture must equal ``model``.
     """
 
     model: SkeletonBackboneConfig = field(default_factory=SkeletonBackboneConfig)
@@ -48,6 +55,9 @@ class SkeletonBackboneJob:
     out: str = "runs/skeleton-backbone-6k"
     split: str = "train"
     max_samples: int = 0
+    real_fraction: float = 0.0
+    real_root: str = ""
+    init_from: str = ""
 
 
 @dataclass
@@ -105,6 +115,42 @@ def point_features(samples: Sequence, num_points: int, seed: int) -> torch.Tenso
     return torch.from_numpy(np.stack(feats))
 
 
+def real_samples(rigs: Sequence, count: int, seed: int, first: int) -> list:
+    """``count`` augmented real rigs as SynthRig-like samples: example k is `augment` of rig ``k mod R``.
+
+    Args:
+        rigs: `viprig.real_rigs.RealRig` list (model frame).
+        count: how many examples.
+        seed: the run seed; ``first``: the global index of example 0 (its augmentation seed follows from it).
+
+    Returns:
+        `viprig.synth.dataset.SynthSample` list (``.vertices``, ``.faces``, ``.skeleton``).
+    """
+    from ..real_rigs import augment
+
+    if count and not rigs:
+        raise ValueError("real_fraction > 0 but no real rigs were found")
+    return [augment(rigs[k % len(rigs)], sample_seed(seed, first + k)).sample() for k in range(count)]
+
+
+def init_backbone(backbone: SkeletonBackbone, directory: str) -> None:
+    """Load the weights of a saved backbone (or a generator's backbone) into ``backbone``, strictly.
+
+    Raises:
+        ValueError: the saved backbone has another architecture.
+    """
+    from ..hub import load_pretrained, read_config
+    from ..models.skeleton_generator import SkeletonGenerator
+
+    if read_config(directory)["kind"] == SkeletonGenerator.kind:
+        src = load_pretrained(SkeletonGenerator, directory).backbone
+    else:
+        src = load_pretrained(SkeletonBackbone, directory)
+    if src.config != backbone.config:
+        raise ValueError(f"init_from {directory}: its backbone is {src.config}, this one {backbone.config}")
+    backbone.load_state_dict(src.state_dict())
+
+
 # ---------------------------------------------------------------------------------------- backbone
 
 
@@ -120,7 +166,10 @@ class BackboneLoss(nn.Module):
         return next_token_loss(logits, tokens[:, 1:], self.backbone.config.pad_id)
 
 
-def train_backbone(job: SkeletonBackboneJob, samples: Sequence, *, resume: bool = False, d: Dist | None = None) -> dict:
+def train_backbone(
+    job: SkeletonBackboneJob, samples: Sequence, *, resume: bool = False, d: Dist | None = None,
+    real: Sequence | None = None,
+) -> dict:  # fmt: skip
     """Train a `SkeletonBackbone` and save it to ``job.out``.
 
     Args:
@@ -128,26 +177,44 @@ def train_backbone(job: SkeletonBackboneJob, samples: Sequence, *, resume: bool 
         samples: objects with ``.mesh`` (vertices/faces) and ``.skeleton`` in the [-1, 1] frame.
         resume: continue from ``job.out/checkpoint.pt``.
         d: distributed context (default: from the environment).
+        real: `RealRig` list for ``job.real_fraction > 0`` (default: every model of the ``train`` split of
+            ``job.real_root``; rigid-skinned ones too, their skeletons are as good as any).
 
     Returns:
         The training summary of `fit` plus ``num_examples``.
     """
+    from .skin_data import real_example_count
+
     d = d or init_distributed()
     seed_everything_for_job(job.train.seed)
     t_prep = time.perf_counter()
+    samples = list(samples)
+    n_real = real_example_count(len(samples), job.real_fraction)
+    if n_real and real is None:
+        from ..real_rigs import REAL_TRAIN, load_real_rigs
+
+        real = load_real_rigs(job.real_root or REAL_TRAIN, split="train")
+    synth = len(samples)
+    samples += real_samples(real or [], n_real, job.train.seed, synth)
     keep, seqs = token_examples(samples, job.model.max_tokens)
     if not keep:
         raise ValueError("no sample fits max_tokens")
     points = point_features([samples[i] for i in keep], job.model.shape.num_points, job.train.seed)
     backbone = SkeletonBackbone(job.model)
+    if job.init_from:
+        init_backbone(backbone, job.init_from)
     prepare_s = time.perf_counter() - t_prep
+    card = {"sources": {"init_from": job.init_from or "random init"}}
+    if n_real:
+        n_kept = sum(i >= synth for i in keep)
+        card["sources"]["real_rigs"] = f"{len(real)} rigs, {n_real} augmented examples ({n_kept} fit max_tokens)"
 
     def make_batch(idx: list[int]) -> dict[str, torch.Tensor]:
         return {"points": points[idx], "tokens": pad_tokens([seqs[i] for i in idx], job.model.pad_id)}
 
     return fit_and_save(
         job, BackboneLoss(backbone), list(backbone.parameters()), make_batch, len(keep), backbone, job.model,
-        d=d, resume=resume, prepare_s=prepare_s,
+        d=d, resume=resume, prepare_s=prepare_s, card=card,
     )  # fmt: skip
 
 
