@@ -35,7 +35,7 @@ from .limb_names import LimbNamer
 from .skeleton import Skeleton
 from .symmetry import SIDE_TOL, symmetry_frame
 
-__all__ = ["has_generic_names", "name_joints", "symmetry_frame", "with_bone_names"]
+__all__ = ["has_generic_names", "lateral_limbs", "name_joints", "symmetry_frame", "with_bone_names"]
 
 UP = np.array([0.0, 1.0, 0.0])
 FORWARD = np.array([0.0, 0.0, 1.0])  # the convention when the skeleton itself does not say
@@ -84,6 +84,24 @@ def name_joints(skeleton: Skeleton) -> list[str]:
     """
     namer = _Namer(skeleton)
     return namer.run()
+
+
+def lateral_limbs(skeleton: Skeleton) -> list[tuple[int, int]]:
+    """The limbs of a skeleton by the naming rules 1–2: subtrees on one side of the plane with a mirror partner.
+
+    Args:
+        skeleton: a skeleton with y up.
+
+    Returns:
+        ``(joint, side)`` per limb: the limb's first joint (its parent is central) and +1 for left, -1 for right;
+        empty when nothing pairs (a snake, a fish without fins). The root is never in a limb.
+    """
+    if skeleton.num_joints == 1:
+        return []
+    namer = _Namer(skeleton)
+    namer.frame()
+    namer.sides()
+    return [(int(b), int(namer.side[b])) for b in namer.limbs]
 
 
 class _Namer(LimbNamer):

@@ -13,6 +13,9 @@ measured without them, and beside it: each paper skinning variant with level mat
 ``full`` skeleton generator with the guide, the shipped models without them, and the bare backbones
 with them. When the ablations were trained on another backbone than the shipped one, that backbone
 alone gets a row too.
+
+``skeleton --partial`` draws each prompt from part of the rig instead (`viprig.bench.partial`) and scores it
+against the whole rig, in a section of its own.
 """
 
 from __future__ import annotations
@@ -52,15 +55,19 @@ def _load_variants(root: Path, stage: str, names: tuple[str, ...]):
     return found
 
 
-def _splits(args) -> dict:
+def _splits(args, *, real_val: bool = True, prepare: bool = True) -> dict:
+    """The benchmark's splits: SynthRig test and zero-shot (unless ``--real-only``), the 21 real rigs, and the
+    real-train val split when ``real_val``; with their prompts when ``prepare``."""
     from .cases import real_cases, real_train_cases, synth_cases
 
     out = {} if args.real_only else {
         "SynthRig test": synth_cases("test", args.n_test),
         "zero-shot families": synth_cases("zeroshot", args.n_zeroshot),
     }  # fmt: skip
-    out.update({"real artist rigs": real_cases(), REAL_VAL: real_train_cases("val")})
-    for cases in out.values():
+    out["real artist rigs"] = real_cases()
+    if real_val:
+        out[REAL_VAL] = real_train_cases("val")
+    for cases in out.values() if prepare else ():
         for c in cases:
             c.prepare()
     return out
@@ -80,25 +87,12 @@ def _with_kinds(module, methods: dict, splits: dict) -> dict:
 def run_skeleton(args, splits) -> None:
     from .. import load
     from ..pipeline import Rigger
-    from ..sketch import sketch_skeleton
     from . import skeleton as sk
 
     base = load(args.weights)
     if base.skeleton_model is None:
         raise SystemExit("no skeleton weights to benchmark")
-    backbone_only = Rigger(skeleton_model=base.skeleton_model, visual_encoder=base.visual_encoder)
-    methods = {
-        "backbone alone (UniRig-style, no prompt)": lambda c: backbone_only.generate_skeleton(c.mesh, view=c.view),
-        "sketch lift (geometry only, no learning)": lambda c: sketch_skeleton(c.mesh, c.skeleton_prompt, c.view),
-    }
-
-    def prompted(model, guided: bool):
-        r = Rigger(skeleton_model=model, visual_encoder=base.visual_encoder,
-                   config=replace(base.config, sketch_guidance=guided))  # fmt: skip
-        return lambda c: r.generate_skeleton(c.mesh, c.skeleton_prompt, c.view)
-
-    bare = sk.backbone_with_guidance(base.skeleton_model)
-    methods["backbone + sketch guidance (nothing learned)"] = prompted(bare, True)
+    methods = sk.reference_methods(base)
     variants = _load_variants(Path(args.ablations), "skeleton", FUSIONS)
     ref = base.skeleton_model.backbone.state_dict()
     if any(any(not v.backbone.state_dict()[k].equal(t) for k, t in ref.items()) for v in variants.values()):
@@ -107,13 +101,11 @@ def run_skeleton(args, splits) -> None:
             c.mesh, view=c.view
         )
     for name, model in variants.items():  # as trained: the learned prompt path alone
-        methods[f"ViP-Rig {LABELS.get(name, name)}"] = prompted(model, False)
+        methods[f"ViP-Rig {LABELS.get(name, name)}"] = sk.prompted(base, model, False)
         if name == "full":
-            methods["ViP-Rig full + sketch guidance"] = prompted(model, True)
+            methods["ViP-Rig full + sketch guidance"] = sk.prompted(base, model, True)
     if args.shipped or not any(m.startswith("ViP-Rig") for m in methods):
-        methods["ViP-Rig (shipped)"] = prompted(base.skeleton_model, base.config.sketch_guidance)
-        if base.config.sketch_guidance:
-            methods["ViP-Rig (shipped) without sketch guidance"] = prompted(base.skeleton_model, False)
+        methods.update(sk.shipped_methods(base))
     if args.only:
         methods = {k: m for k, m in methods.items() if any(o in k for o in args.only)}
         if not methods:
@@ -208,15 +200,28 @@ def main(argv: list[str] | None = None) -> None:
         "--backbone", action="append", default=[], help="skinning: also a row for this skinning-backbone folder alone"
     )
     p.add_argument(
+        "--partial", action="store_true",
+        help="skeleton only: prompts drawn from part of the rig, scored against all of it (section "
+        "'skeleton, partial drawings'; SynthRig test, zero-shot and the 21 artist rigs)",
+    )  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="--partial: seed of the drop modes")
+    p.add_argument(
         "--only", action="append", default=[],
         help="skeleton: re-measure only the rows whose name contains this, keeping the section's other rows",
     )  # fmt: skip
     args = p.parse_args(argv)
     if args.real_only and args.section != "skinning":
         p.error("--real-only records its own section and goes with 'skinning' only")
+    if args.partial and (args.section != "skeleton" or args.only):
+        p.error("--partial records its own section and goes with 'skeleton' only, without --only")
     import torch
 
     torch.set_num_threads(max(1, int(os.environ.get("VIPRIG_THREADS", "1"))))
+    if args.partial:
+        from .partial import run_partial
+
+        run_partial(args, _splits(args, real_val=False, prepare=False))  # each drop mode prepares its own prompts
+        return
     if args.section in ("all", "skeleton", "skinning"):
         splits = _splits(args)
         if args.section in ("all", "skeleton"):

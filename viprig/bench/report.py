@@ -21,7 +21,18 @@ import numpy as np
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 # RESULTS.md's order; "skeleton ablations" keeps an earlier run whose ablation weights were not kept
-SECTIONS = ("skeleton", "skeleton ablations", "skinning", "controllability", "speed", "data", "prompts", "app", "paper")
+SECTIONS = (
+    "skeleton",
+    "skeleton ablations",
+    "skeleton, partial drawings",
+    "skinning",
+    "controllability",
+    "speed",
+    "data",
+    "prompts",
+    "app",
+    "paper",
+)
 
 
 def machine() -> str:

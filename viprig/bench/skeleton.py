@@ -16,6 +16,12 @@ from .cases import kind_table as cases_kind_table
 
 Method = Callable[[Case], Skeleton]
 
+BACKBONE = "backbone alone (UniRig-style, no prompt)"
+LIFT = "sketch lift (geometry only, no learning)"
+GUIDE_ALONE = "backbone + sketch guidance (nothing learned)"
+SHIPPED = "ViP-Rig (shipped)"
+SHIPPED_FREE = "ViP-Rig (shipped) without sketch guidance"
+
 
 def evaluate(methods: dict[str, Method], cases: list[Case], desc: str) -> dict[str, dict]:
     """Run every method on every case. Failures (RigError) are counted, never dropped silently.
@@ -73,3 +79,56 @@ def backbone_with_guidance(model):
     fields.update(fusion="ca4", spatial=False, sketch_read=False)
     del fields["backbone"]
     return SkeletonGenerator.from_backbone(model.backbone, **fields).eval()
+
+
+def prompted(base, model, guided: bool) -> Method:
+    """``model`` decoding each case's skeletal prompt in its view, with or without the sketch guide.
+
+    Args:
+        base: the `viprig.Rigger` whose visual encoder and pipeline options (guide spreads, joint cap) are used.
+        model: a `SkeletonGenerator`.
+        guided: decode under sketch guidance.
+
+    Returns:
+        A method for `evaluate`.
+    """
+    from ..pipeline import Rigger
+
+    r = Rigger(skeleton_model=model, visual_encoder=base.visual_encoder,
+               config=dataclasses.replace(base.config, sketch_guidance=guided))  # fmt: skip
+    return lambda c: r.generate_skeleton(c.mesh, c.skeleton_prompt, c.view)
+
+
+def reference_methods(base) -> dict[str, Method]:
+    """The rows with nothing learned in the prompt path: the backbone alone, the lift, the backbone under the guide.
+
+    Args:
+        base: the `viprig.Rigger` with the benchmarked skeleton weights.
+
+    Returns:
+        ``{row name: method}`` in the tables' order.
+    """
+    from ..pipeline import Rigger
+    from ..sketch import sketch_skeleton
+
+    backbone_only = Rigger(skeleton_model=base.skeleton_model, visual_encoder=base.visual_encoder)
+    return {
+        BACKBONE: lambda c: backbone_only.generate_skeleton(c.mesh, view=c.view),
+        LIFT: lambda c: sketch_skeleton(c.mesh, c.skeleton_prompt, c.view),
+        GUIDE_ALONE: prompted(base, backbone_with_guidance(base.skeleton_model), True),
+    }
+
+
+def shipped_methods(base) -> dict[str, Method]:
+    """The shipped generator as the pipeline uses it, and without the guide too when it is used with one.
+
+    Args:
+        base: the `viprig.Rigger` with the benchmarked skeleton weights and their `PipelineConfig`.
+
+    Returns:
+        ``{row name: method}``.
+    """
+    out = {SHIPPED: prompted(base, base.skeleton_model, base.config.sketch_guidance)}
+    if base.config.sketch_guidance:
+        out[SHIPPED_FREE] = prompted(base, base.skeleton_model, False)
+    return out
