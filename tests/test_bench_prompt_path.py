@@ -1,0 +1,59 @@
+"""The stage-1 counterfactual benchmark (`viprig.bench.prompt_path`) on a tiny generator: fresh adapters read
+nothing, so every prompt scores exactly as the backbone; opened gates make the score depend on the strokes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from _tiny_models import MEDIA_DIM, tiny_generator
+from _toy import cross
+
+from viprig import Skeleton
+from viprig.bench import prompt_path as pp
+from viprig.bench.cases import Case
+from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig
+from viprig.pipeline import Rigger
+
+torch.set_num_threads(1)
+
+
+def _case() -> Case:
+    mesh, sk = cross()
+    no_head = Skeleton(sk.joints[:5], sk.parents[:5])  # a second valid rig of the mesh: the head joint left out
+    return Case(name="cross", mesh=mesh, skeleton=sk, weights=np.zeros((len(mesh.vertices), 6)), variants=[sk, no_head],
+                target=0)  # fmt: skip
+
+
+def _rigger(gen) -> Rigger:
+    torch.manual_seed(0)
+    vis = VisualEncoder(VisualEncoderConfig(hidden_size=MEDIA_DIM, num_layers=1, heads=2)).eval()
+    return Rigger(skeleton_model=gen, visual_encoder=vis)
+
+
+@pytest.mark.parametrize("kw", [{}, {"spatial": True, "sketch_read": True}])
+def test_fresh_adapters_score_every_prompt_as_the_backbone(kw):
+    nll = pp.case_nll(_rigger(tiny_generator("full", **kw)), _case())
+    assert set(nll) == set(pp.INPUTS)
+    for k in pp.INPUTS:
+        assert nll[k] == pytest.approx(nll["backbone"], abs=1e-6), k
+
+
+def test_open_gates_make_the_score_depend_on_the_strokes():
+    gen = tiny_generator("full", spatial=True, sketch_read=True)
+    with torch.no_grad():
+        for name, p in gen.named_parameters():
+            if name.endswith(("alpha", "beta")):
+                p.fill_(1.0)
+    nll = pp.case_nll(_rigger(gen), _case())
+    assert abs(nll["matching"] - nll["blank"]) > 1e-4 and abs(nll["matching"] - nll["other variant"]) > 1e-4
+    assert nll["backbone"] == pp.case_nll(_rigger(tiny_generator("full")), _case())["backbone"]  # same frozen part
+
+
+def test_evaluate_skips_single_rig_meshes_and_tabulates_the_gap():
+    single = _case()
+    single.variants, single.target = [single.skeleton], 0
+    res = pp.evaluate({"fresh": _rigger(tiny_generator("full"))}, [_case(), single], "t")
+    assert res["fresh"]["n"] == 1 and res["fresh"]["gap"] == pytest.approx(0.0, abs=1e-6)
+    row = pp.table(res)["rows"][0]
+    assert row[0] == "fresh" and row[-1] == 1
