@@ -1,4 +1,4 @@
-"""`python -m viprig.bench [all|skeleton|skinning|speed|data|prompts]`: write docs/RESULTS.md and docs/results.json.
+"""`python -m viprig.bench [all|skeleton|skinning|speed|paper|prompt-path]`: write docs/RESULTS.md and results.json.
 
 Checkpoints come from ``--weights`` (the shipped ones by default); the ablation variants, trained with
 the same budget, from ``--ablations DIR`` holding ``skeleton-{prefix,ca4,ca2,full}/`` and
@@ -13,6 +13,10 @@ measured without them, and beside it: each paper skinning variant with level mat
 ``full`` skeleton generator with the guide, the shipped models without them, and the bare backbones
 with them. When the ablations were trained on another backbone than the shipped one, that backbone
 alone gets a row too.
+
+``prompt-path`` scores held-out characters' rigs teacher-forced under their own prompt, another variant's and a blank
+one (`viprig.bench.prompt_path`): whether the learned prompt path reads the strokes, with no decoding rule in between.
+``--backbone`` / ``--generator`` add rows for saved models that are not shipped (a retrained backbone, say).
 
 ``skeleton --partial`` draws each prompt from part of the rig instead (`viprig.bench.partial`) and scores it
 against the whole rig, in a section of its own.
@@ -104,6 +108,13 @@ def run_skeleton(args, splits) -> None:
         methods[f"ViP-Rig {LABELS.get(name, name)}"] = sk.prompted(base, model, False)
         if name == "full":
             methods["ViP-Rig full + sketch guidance"] = sk.prompted(base, model, True)
+    for folder in _folders(args.backbone, "skeleton-backbone"):  # other backbones alone (auto rig), e.g. real data
+        other = Rigger(skeleton_model=_generator(folder), visual_encoder=base.visual_encoder)
+        methods[f"backbone alone: {Path(folder).name}"] = lambda c, r=other: r.generate_skeleton(c.mesh, view=c.view)
+    for folder in _folders(args.generator, "skeleton-generator"):  # other trained generators, free and guided
+        gen = _generator(folder)
+        methods[f"ViP-Rig {Path(folder).name}"] = sk.prompted(base, gen, False)
+        methods[f"ViP-Rig {Path(folder).name} + sketch guidance"] = sk.prompted(base, gen, True)
     if args.shipped or not any(m.startswith("ViP-Rig") for m in methods):
         methods.update(sk.shipped_methods(base))
     if args.only:
@@ -111,10 +122,45 @@ def run_skeleton(args, splits) -> None:
         if not methods:
             raise SystemExit(f"no skeleton row matches --only {args.only}")
     tables = _with_kinds(sk, methods, splits)
+    section = "skeleton, real rigs" if args.real_only else "skeleton"
     if args.only:
-        record_rows("skeleton", tables)
+        record_rows(section, tables)
     else:
-        record("skeleton", tables, notes=args.note)
+        record(section, tables, notes=args.note)
+
+
+def _folders(folders: list[str], kind: str) -> list[str]:
+    """The ``--backbone`` / ``--generator`` folders whose saved model is of ``kind`` (each stage takes its own)."""
+    from ..hub import read_config
+
+    return [f for f in folders if read_config(f)["kind"] == kind]
+
+
+def _generator(folder: str):
+    """A saved `SkeletonGenerator`, or a saved `SkeletonBackbone` as a generator without adapters."""
+    from ..hub import load_pretrained, read_config
+    from ..models.skeleton_backbone import SkeletonBackbone
+    from ..models.skeleton_generator import SkeletonGenerator
+
+    if read_config(folder)["kind"] == SkeletonGenerator.kind:
+        return load_pretrained(SkeletonGenerator, folder).eval()
+    return SkeletonGenerator.from_backbone(load_pretrained(SkeletonBackbone, folder)).eval()
+
+
+def run_prompt_path(args) -> None:
+    """Teacher-forced counterfactuals of the stage-1 prompt path on SynthRig val characters (`prompt_path`)."""
+    from .. import load
+    from ..pipeline import Rigger
+    from . import prompt_path as pp
+    from .cases import synth_cases
+
+    base = load(args.weights)
+    riggers = {"ViP-Rig (shipped)": base}
+    for folder in _folders(args.generator, "skeleton-generator"):
+        riggers[f"ViP-Rig {Path(folder).name}"] = Rigger(skeleton_model=_generator(folder),
+                                                         visual_encoder=base.visual_encoder)  # fmt: skip
+    cases = synth_cases("val", args.n_val)
+    record("skeleton, prompt path", {"SynthRig val": pp.table(pp.evaluate(riggers, cases, "val"))}, notes=args.note)
 
 
 def run_skinning(args, splits) -> None:
@@ -139,7 +185,7 @@ def run_skinning(args, splits) -> None:
         ),
         "backbone alone (Puppeteer-style, no prompt)": lambda c: backbone_only.predict_skinning(c.mesh, c.skeleton),
     }
-    for folder in args.backbone:  # other skinning backbones alone, e.g. one trained with the geometric prior
+    for folder in _folders(args.backbone, "skinning-backbone"):  # other skinning backbones alone (e.g. prior)
         other = Rigger(skinning_model=load_pretrained(SkinningBackbone, folder))
         methods[f"backbone alone: {Path(folder).name}"] = lambda c, r=other: r.predict_skinning(c.mesh, c.skeleton)
     riggers = {}
@@ -184,21 +230,31 @@ def run_skinning(args, splits) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m viprig.bench", description=__doc__)
-    p.add_argument("section", nargs="?", default="all", choices=["all", "skeleton", "skinning", "speed", "paper"])
+    p.add_argument(
+        "section", nargs="?", default="all", choices=["all", "skeleton", "skinning", "speed", "paper", "prompt-path"]
+    )
     p.add_argument("--weights", default=None, help="checkpoint folder (default: assets/checkpoints)")
     p.add_argument("--ablations", default="runs/ablations", help="folder of same-budget ablation variants")
     p.add_argument("--n-test", type=int, default=200)
     p.add_argument("--n-zeroshot", type=int, default=100)
     p.add_argument("--n-edit", type=int, default=40)
+    p.add_argument("--n-val", type=int, default=100, help="prompt-path: SynthRig val characters")
     p.add_argument("--shipped", action="store_true", help="add a row for the shipped weights next to the ablations")
     p.add_argument("--note", action="append", default=[], help="a line to print under the section")
     p.add_argument(
         "--real-only", action="store_true",
-        help="skinning only: the real-rig splits alone (21 artist rigs, real-train val), section 'skinning, real rigs'",
+        help="skeleton / skinning: the real-rig splits alone (21 artist rigs, real-train val), in the section "
+        "'skeleton, real rigs' / 'skinning, real rigs'",
     )  # fmt: skip
     p.add_argument(
-        "--backbone", action="append", default=[], help="skinning: also a row for this skinning-backbone folder alone"
-    )
+        "--backbone", action="append", default=[],
+        help="also a row for this saved backbone alone (a skeleton-backbone folder for 'skeleton', a skinning-backbone "
+        "folder for 'skinning')",
+    )  # fmt: skip
+    p.add_argument(
+        "--generator", action="append", default=[],
+        help="skeleton / prompt-path: also rows for this saved skeleton-generator folder (free and guided)",
+    )  # fmt: skip
     p.add_argument(
         "--partial", action="store_true",
         help="skeleton only: prompts drawn from part of the rig, scored against all of it (section "
@@ -210,8 +266,8 @@ def main(argv: list[str] | None = None) -> None:
         help="skeleton: re-measure only the rows whose name contains this, keeping the section's other rows",
     )  # fmt: skip
     args = p.parse_args(argv)
-    if args.real_only and args.section != "skinning":
-        p.error("--real-only records its own section and goes with 'skinning' only")
+    if args.real_only and args.section not in ("skeleton", "skinning"):
+        p.error("--real-only records its own section and goes with 'skeleton' or 'skinning' only")
     if args.partial and (args.section != "skeleton" or args.only):
         p.error("--partial records its own section and goes with 'skeleton' only, without --only")
     import torch
@@ -228,6 +284,8 @@ def main(argv: list[str] | None = None) -> None:
             run_skeleton(args, splits)
         if args.section in ("all", "skinning"):
             run_skinning(args, splits)
+    if args.section == "prompt-path":
+        run_prompt_path(args)
     if args.section in ("all", "paper"):
         from .paper import run_paper
 

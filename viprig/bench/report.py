@@ -23,9 +23,12 @@ DOCS = Path(__file__).resolve().parents[2] / "docs"
 # RESULTS.md's order; "skeleton ablations" keeps an earlier run whose ablation weights were not kept
 SECTIONS = (
     "skeleton",
+    "skeleton, real rigs",
+    "skeleton, prompt path",
     "skeleton ablations",
     "skeleton, partial drawings",
     "skinning",
+    "skinning, real rigs",
     "controllability",
     "speed",
     "data",
