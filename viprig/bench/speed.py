@@ -70,7 +70,7 @@ def run_speed(args) -> None:
     import trimesh
 
     from .. import load
-    from ..baselines import bone_heat_weights, gvb_weights
+    from ..baselines import bone_heat_weights, geodesic_prior, gvb_weights
     from ..mesh import prepare_mesh
     from ..models.sampling import surface_features
     from ..prompts import rigidity_prompt, skeleton_prompt
@@ -116,12 +116,19 @@ def run_speed(args) -> None:
     mesh20k = _mesh_with_vertices(20000)
     if rigger.skinning_model is not None:
         t = _median_time(lambda: rigger.predict_skinning(mesh20k, skel60), 5)
-        rows.append([f"skinning {len(mesh20k.vertices):,} vertices × 60 joints (no prompt)", t, "target ≤ 0.5 s"])
+        bb = getattr(rigger.skinning_model, "backbone", rigger.skinning_model)
+        prior = " including the geometric prior" if bb.config.prior else ""
+        rows.append(
+            [f"skinning {len(mesh20k.vertices):,} vertices × 60 joints (no prompt){prior}", t, "target ≤ 0.5 s"]
+        )
         # with a rigidity painting: E_vis, the prompt-view positions and (shipped) level matching come on top
         view = rigger.select_view(mesh20k, skel60)
         painting = rigidity_prompt(mesh20k, rigger.predict_skinning(mesh20k, skel60), view)
         t = _median_time(lambda: rigger.predict_skinning(mesh20k, skel60, painting, view), 3)
         rows.append([f"skinning {len(mesh20k.vertices):,} vertices × 60 joints with a rigidity painting", t, ""])
+    # the prior alone (issue 19), whether or not the shipped backbone uses it: what it would add to a skinning call
+    t_prior = _median_time(lambda: geodesic_prior(mesh20k.vertices, mesh20k.faces, skel60), 3)
+    rows.append([f"geometric prior alone, {len(mesh20k.vertices):,} vertices × 60 joints", t_prior, ""])
     t_bh = _median_time(lambda: bone_heat_weights(sphere.vertices, sphere.faces, skel60), 1)
     t_gvb = _median_time(lambda: gvb_weights(sphere.vertices, sphere.faces, skel60), 1)
     rows += [
