@@ -1,7 +1,9 @@
-"""The shipped pipeline still gives the rigs it gave before the refactor (issue 17).
+"""The shipped pipeline gives the rigs it was recorded giving (issue 17: a refactor changes no output).
 
-`tests/golden/pipeline.npz` was written by `tools/golden.py` from commit 36fe70f, before the refactor:
-auto rig, guided / free / sampled / lifted skeletons and plain / painted weights on three example meshes.
+`tests/golden/pipeline.npz` was written by `tools/golden.py`: auto rig, guided / free / sampled / lifted
+skeletons and plain / painted weights on three example meshes. The skeletons were recorded at commit 36fe70f,
+before the refactor; the weights again when the geometric-prior skinning predictor shipped (issue 19). Re-record
+(``python tools/golden.py tests/golden/pipeline.npz``) only when shipped weights change on purpose.
 Skeletons must match exactly (joint positions are dequantized token bins, so any changed token shows);
 weights within float rounding (1e-5: the same ops may group differently across thread counts).
 """
