@@ -9,7 +9,7 @@ from viprig import RigError
 from viprig.bench import skeleton as bench_skeleton
 from viprig.bench import skinning as bench_skinning
 from viprig.bench.cases import synth_cases
-from viprig.bench.report import record, render_markdown
+from viprig.bench.report import record, record_rows, render_markdown
 from viprig.sketch import sketch_skeleton
 
 
@@ -54,7 +54,6 @@ def test_report_round_trip(tmp_path):
 
 
 def test_record_rows_replaces_only_the_re_measured_rows(tmp_path):
-    from viprig.bench.report import record_rows
 
     cols = ["method", "CD %"]
     record("skeleton", {"t": {"columns": cols, "rows": [["a", 1.0], ["b", 2.0]]}}, notes=["first"], docs=tmp_path)
@@ -68,3 +67,12 @@ def test_record_rows_replaces_only_the_re_measured_rows(tmp_path):
         record_rows("skeleton", {"t": {"columns": ["method", "other"], "rows": [["a", 0.0]]}}, docs=tmp_path)
     with pytest.raises(SystemExit):
         record_rows("speed", {"t": {"columns": cols, "rows": []}}, docs=tmp_path)
+
+
+def test_record_rows_keys_a_per_kind_table_by_kind_and_method(tmp_path):
+    cols = ["kind", "method", "CD-J2J %"]
+    record("s", {"t, per kind": {"columns": cols, "rows": [["fish", "a", 1.0], ["fish", "b", 2.0]]}}, docs=tmp_path)
+    entry = record_rows("s", {"t, per kind": {"columns": cols, "rows": [["fish", "c", 3.0], ["fish", "b", 4.0]]}},
+                        docs=tmp_path)  # fmt: skip
+    assert entry["tables"]["t, per kind"]["rows"] == [["fish", "a", 1.0], ["fish", "b", 4.0], ["fish", "c", 3.0]]
+    assert "'c', 'b'" in entry["notes"][-1]

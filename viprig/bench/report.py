@@ -140,13 +140,14 @@ def record_rows(section: str, tables: dict, *, docs: Path = DOCS) -> dict:
             old = entry["tables"].setdefault(title, {"columns": t["columns"], "rows": []})
             if old["columns"] != t["columns"]:
                 raise SystemExit(f"table {title!r} has other columns than the stored one; run the section whole")
+            key = 2 if t["columns"][:1] == ["kind"] else 1  # a per-kind table's row is (kind, method)
             for row in t["rows"]:
-                at = [i for i, r in enumerate(old["rows"]) if r[0] == row[0]]
+                at = [i for i, r in enumerate(old["rows"]) if r[:key] == row[:key]]
                 if at:
                     old["rows"][at[0]] = row
                 else:
                     old["rows"].append(row)
-                names.append(row[0])
+                names.append(row[key - 1])
         when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
         rows = ", ".join(f"'{n}'" for n in dict.fromkeys(names))
         entry["notes"].append(
