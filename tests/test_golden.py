@@ -1,9 +1,10 @@
 """The shipped pipeline gives the rigs it was recorded giving (issue 17: a refactor changes no output).
 
 `tests/golden/pipeline.npz` was written by `tools/golden.py`: auto rig, guided / free / sampled / lifted
-skeletons and plain / painted weights on three example meshes. The skeletons were recorded at commit 36fe70f,
-before the refactor; the weights again when the geometric-prior skinning predictor shipped (issue 19). Re-record
-(``python tools/golden.py tests/golden/pipeline.npz``) only when shipped weights change on purpose.
+skeletons and plain / painted weights on three example meshes, first at commit 36fe70f (before the refactor),
+then again each time shipped weights changed on purpose: the geometric-prior skinning predictor (issue 19) and the
+stage-1 adapters trained on fresh characters (issue 18). Re-record (``python tools/golden.py
+tests/golden/pipeline.npz``) only then.
 Skeletons must match exactly (joint positions are dequantized token bins, so any changed token shows);
 weights within float rounding (1e-5: the same ops may group differently across thread counts).
 """
