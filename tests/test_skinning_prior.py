@@ -178,7 +178,7 @@ def test_cached_prior_is_the_prior_of_exactly_its_input(tmp_path):
 
 
 def test_real_example_count_is_the_fraction():
-    from viprig.train.skin_data import real_example_count
+    from viprig.train.common import real_example_count
 
     assert real_example_count(100, 0.0) == 0
     assert real_example_count(100, 0.5) == 100

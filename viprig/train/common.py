@@ -5,6 +5,7 @@ Nothing here trains; the loop is `viprig.train.loop`, the adapter stages' common
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -51,6 +52,47 @@ def load_synth(data: str, split: str, max_samples: int = 0, *, one_per_variant: 
     if not samples:
         raise FileNotFoundError(f"no SynthRig shards under {root}; make some with python -m viprig.synth --out {root}")
     return samples[:max_samples] if max_samples > 0 else samples
+
+
+def real_example_count(num_synth: int, real_fraction: float) -> int:
+    """Real examples per epoch so that they are ``real_fraction`` of it, beside ``num_synth`` SynthRig ones."""
+    if not 0.0 <= real_fraction < 1.0:
+        raise ValueError(f"real_fraction must be in [0, 1); got {real_fraction}")
+    return math.ceil(num_synth * real_fraction / (1.0 - real_fraction)) if real_fraction > 0 else 0
+
+
+def train_rigs(root: str, *, rigid: bool | None = None) -> list:
+    """The ``train`` split of a real-rigs-train folder ("" = `viprig.real_rigs.REAL_TRAIN`): a job's default real rigs.
+
+    Args:
+        root: the folder (a job's ``real_root``).
+        rigid: False keeps only blended models (skinning), None keeps rigid-skinned ones too (skeletons).
+    """
+    from ..real_rigs import REAL_TRAIN, load_real_rigs
+
+    return load_real_rigs(root or REAL_TRAIN, split="train", rigid=rigid)
+
+
+def augmented_rigs(rigs: Sequence, count: int, seed: int, first: int) -> list:
+    """``count`` fixed augmentations of real rigs, as samples of the adapter job (whose features are cached).
+
+    Sample k is `augment` of rig ``k mod R`` with the seed of global sample ``first + k``, the seed
+    `RealExamples` gives its example of that index.
+
+    Args:
+        rigs: `viprig.real_rigs.RealRig` list (model frame).
+        count: how many.
+        seed: the run seed.
+        first: the global index of sample 0 (the number of SynthRig samples before it).
+
+    Returns:
+        The augmented `RealRig` list.
+    """
+    from ..real_rigs import augment
+
+    if count and not rigs:
+        raise ValueError(f"{count} real samples asked for but there are no real rigs")
+    return [augment(rigs[k % len(rigs)], sample_seed(seed, first + k)) for k in range(count)]
 
 
 def load_skin_samples(data: str, split: str, max_samples: int = 0) -> list:

@@ -28,7 +28,7 @@ from ..models.skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig,
 from ..models.skeleton_generator import SkeletonGeneratorConfig
 from ..tokenizer import PAD, SkeletonTokenizer
 from .adapters import AdapterJob
-from .common import fit_and_save, load_synth, sample_seed
+from .common import augmented_rigs, fit_and_save, load_synth, real_example_count, sample_seed, train_rigs
 from .loop import Dist, TrainConfig, init_distributed, seed_everything_for_job
 
 
@@ -116,21 +116,12 @@ def point_features(samples: Sequence, num_points: int, seed: int) -> torch.Tenso
 
 
 def real_samples(rigs: Sequence, count: int, seed: int, first: int) -> list:
-    """``count`` augmented real rigs as SynthRig-like samples: example k is `augment` of rig ``k mod R``.
-
-    Args:
-        rigs: `viprig.real_rigs.RealRig` list (model frame).
-        count: how many examples.
-        seed: the run seed; ``first``: the global index of example 0 (its augmentation seed follows from it).
+    """`augmented_rigs` (example k is `augment` of rig ``k mod R``) as SynthRig-like samples for token training.
 
     Returns:
         `viprig.synth.dataset.SynthSample` list (``.vertices``, ``.faces``, ``.skeleton``).
     """
-    from ..real_rigs import augment
-
-    if count and not rigs:
-        raise ValueError("real_fraction > 0 but no real rigs were found")
-    return [augment(rigs[k % len(rigs)], sample_seed(seed, first + k)).sample() for k in range(count)]
+    return [rig.sample() for rig in augmented_rigs(rigs, count, seed, first)]
 
 
 def init_backbone(backbone: SkeletonBackbone, directory: str) -> None:
@@ -183,17 +174,13 @@ def train_backbone(
     Returns:
         The training summary of `fit` plus ``num_examples``.
     """
-    from .skin_data import real_example_count
-
     d = d or init_distributed()
     seed_everything_for_job(job.train.seed)
     t_prep = time.perf_counter()
     samples = list(samples)
     n_real = real_example_count(len(samples), job.real_fraction)
     if n_real and real is None:
-        from ..real_rigs import REAL_TRAIN, load_real_rigs
-
-        real = load_real_rigs(job.real_root or REAL_TRAIN, split="train")
+        real = train_rigs(job.real_root)
     synth = len(samples)
     samples += real_samples(real or [], n_real, job.train.seed, synth)
     keep, seqs = token_examples(samples, job.model.max_tokens)

@@ -8,7 +8,6 @@ arrays it was computed from, and a real example by (run seed, example index).
 from __future__ import annotations
 
 import hashlib
-import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -96,28 +95,6 @@ class RealExamples:
         return out
 
 
-def augmented_rigs(rigs: Sequence, count: int, seed: int, first: int) -> list:
-    """``count`` fixed augmentations of real rigs, as samples of the adapter job (whose features are cached).
-
-    Sample k is `augment` of rig ``k mod R`` with the seed of global sample ``first + k``, the seed
-    `RealExamples` gives its example of that index.
-
-    Args:
-        rigs: `viprig.real_rigs.RealRig` list (model frame).
-        count: how many.
-        seed: the run seed.
-        first: the global index of sample 0 (the number of SynthRig samples before it).
-
-    Returns:
-        The augmented `RealRig` list.
-    """
-    from ..real_rigs import augment
-
-    if count and not rigs:
-        raise ValueError(f"{count} real samples asked for but there are no real rigs")
-    return [augment(rigs[k % len(rigs)], sample_seed(seed, first + k)) for k in range(count)]
-
-
 def pad_joints(joints: Sequence[np.ndarray], hops: Sequence[np.ndarray]) -> dict[str, np.ndarray]:
     """Per-sample joint inputs (J_b, 9) and hops (J_b, J_b), zero-padded to the largest J, with a mask (B, J)."""
     J, B = max(len(j) for j in joints), len(joints)
@@ -144,10 +121,3 @@ def stack_examples(examples: list[dict[str, np.ndarray]]) -> dict[str, torch.Ten
             out["prior"][b, :, :n] = e["prior"]
     out["points"] = np.stack([e["points"] for e in examples])
     return {k: torch.from_numpy(v) for k, v in out.items()}
-
-
-def real_example_count(num_synth: int, real_fraction: float) -> int:
-    """Real examples per epoch so that they are ``real_fraction`` of it, beside ``num_synth`` SynthRig ones."""
-    if not 0.0 <= real_fraction < 1.0:
-        raise ValueError(f"real_fraction must be in [0, 1); got {real_fraction}")
-    return math.ceil(num_synth * real_fraction / (1.0 - real_fraction)) if real_fraction > 0 else 0

@@ -46,9 +46,9 @@ from ..models.sampling import surface_features
 from ..models.skinning_backbone import SkinningBackbone, SkinningBackboneConfig, joint_hops, joint_inputs, kl_loss
 from ..models.skinning_predictor import SkinningPredictorConfig
 from .adapters import AdapterJob
-from .common import fit_and_save, load_skin_samples, sample_seed
+from .common import fit_and_save, load_skin_samples, real_example_count, sample_seed, train_rigs
 from .loop import Dist, TrainConfig, init_distributed, seed_everything_for_job
-from .skin_data import RealExamples, cached_prior, pad_joints, real_example_count, stack_examples
+from .skin_data import RealExamples, cached_prior, pad_joints, stack_examples
 
 # (sample, view, seeds, repaint_seeds) -> (images (P + R, 3, H, W) in [0, 1], repainted regions (R, V) bool)
 PromptFn = Callable[[object, object, list[int], list[int]], tuple[torch.Tensor, np.ndarray]]
@@ -309,9 +309,7 @@ def train_backbone(
     ex = SkinExamples(samples, job.num_points, job.subsets_per_sample, job.train.seed, prior=prior)
     n_real = real_example_count(len(ex), job.real_fraction)
     if n_real and real is None:
-        from ..real_rigs import REAL_TRAIN, load_real_rigs
-
-        real = load_real_rigs(job.real_root or REAL_TRAIN, split="train", rigid=False)
+        real = train_rigs(job.real_root, rigid=False)
     real_prior = cached_prior(None) if prior is not None else None  # each real example is a new augmentation
     reals = RealExamples(real or [], n_real, job.num_points, n_surf, job.train.seed, len(ex), real_prior)
 

@@ -25,10 +25,19 @@ from ..models.sampling import surface_features
 from ..models.skinning_backbone import SkinningBackbone, kl_loss
 from ..models.skinning_predictor import SkinningPredictor, SkinningPredictorConfig
 from .adapters import feature_stamp, load_frozen, sources
-from .common import cached_features, default_view, fit_and_save, load_skin_samples, sample_seed
+from .common import (
+    augmented_rigs,
+    cached_features,
+    default_view,
+    fit_and_save,
+    load_skin_samples,
+    real_example_count,
+    sample_seed,
+    train_rigs,
+)
 from .loop import Dist, init_distributed, seed_everything_for_job
 from .rigidity_prompts import default_rigidity_prompts, sharpen_rows
-from .skin_data import augmented_rigs, cached_prior, real_example_count
+from .skin_data import cached_prior
 from .skinning import PromptFn, SkinExamples, SkinningAdaptersJob
 
 REPAINT_TARGETS = ("truth", "current")
@@ -185,9 +194,7 @@ def train_adapters(
     P, R, N = job.prompts_per_sample, job.repaints_per_sample, job.num_points
     n_synth, n_real = len(samples), real_example_count(len(samples), job.real_fraction)
     if n_real and real is None:
-        from ..real_rigs import REAL_TRAIN, load_real_rigs
-
-        real = load_real_rigs(job.real_root or REAL_TRAIN, split="train", rigid=False)
+        real = train_rigs(job.real_root, rigid=False)
     if n_real:
         samples = [*samples, *augmented_rigs(real or [], n_real, job.train.seed, n_synth)]
     prior = cached_prior(Path(job.out) / "prior-cache") if backbone.config.prior else None
