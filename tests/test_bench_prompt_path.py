@@ -60,9 +60,10 @@ def test_evaluate_skips_single_rig_meshes_and_tabulates_the_gap():
 
 
 def test_bench_rows_for_saved_models_take_each_stage_its_own(tmp_path):
-    from viprig.bench.__main__ import _folders, _generator
+    from viprig.bench.__main__ import _folders
     from viprig.hub import save_pretrained
     from viprig.models.skeleton_generator import SkeletonGenerator
+    from viprig.pipeline import load_skeleton_model
 
     gen = tiny_generator("full")
     save_pretrained(gen, gen.config, tmp_path / "gen")
@@ -70,8 +71,8 @@ def test_bench_rows_for_saved_models_take_each_stage_its_own(tmp_path):
     folders = [str(tmp_path / "gen"), str(tmp_path / "bb")]
     assert _folders(folders, "skeleton-backbone") == [str(tmp_path / "bb")]
     assert _folders(folders, "skinning-backbone") == []
-    from_bb = _generator(str(tmp_path / "bb"))  # a backbone becomes a generator without adapters
+    from_bb = load_skeleton_model(str(tmp_path / "bb"))  # a backbone becomes a generator without adapters
     assert isinstance(from_bb, SkeletonGenerator)
     for k, v in gen.backbone.state_dict().items():
         assert torch.equal(from_bb.backbone.state_dict()[k], v), k
-    assert isinstance(_generator(str(tmp_path / "gen")), SkeletonGenerator)
+    assert isinstance(load_skeleton_model(str(tmp_path / "gen")), SkeletonGenerator)

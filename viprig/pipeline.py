@@ -311,6 +311,25 @@ def _check_mesh(mesh) -> None:
         raise RigError("Expected a triangle mesh from viprig.load_mesh(path).")
 
 
+def load_skeleton_model(directory: str | os.PathLike, *, device: str = "cpu"):
+    """A saved stage-1 model as a `SkeletonGenerator`: a generator folder as saved, a backbone folder without adapters.
+
+    Args:
+        directory: a folder `viprig.hub.save_pretrained` wrote for a `SkeletonGenerator` or a `SkeletonBackbone`.
+        device: torch device.
+
+    Returns:
+        The generator, in eval mode (a backbone's adapters are fresh: exactly the backbone).
+    """
+    from .hub import load_pretrained, read_config
+    from .models.skeleton_backbone import SkeletonBackbone
+    from .models.skeleton_generator import SkeletonGenerator
+
+    if read_config(directory)["kind"] == SkeletonGenerator.kind:
+        return load_pretrained(SkeletonGenerator, directory, map_location=device)
+    return SkeletonGenerator.from_backbone(load_pretrained(SkeletonBackbone, directory, map_location=device)).eval()
+
+
 def load(path: str | os.PathLike | None = None, *, device: str = "cpu") -> Rigger:
     """Load the ViP-Rig pipeline (CLIP-style single entry point).
 
@@ -328,7 +347,6 @@ def load(path: str | os.PathLike | None = None, *, device: str = "cpu") -> Rigge
         A `Rigger`.
     """
     from .hub import config_from_dict, load_config_file, load_pretrained, read_config
-    from .models.skeleton_backbone import SkeletonBackbone
     from .models.skeleton_generator import SkeletonGenerator
     from .models.skinning_backbone import SkinningBackbone
     from .models.skinning_predictor import SkinningPredictor
@@ -352,8 +370,7 @@ def load(path: str | os.PathLike | None = None, *, device: str = "cpu") -> Rigge
         skeleton, info["skeleton"] = load_pretrained(SkeletonGenerator, d, map_location=device), label(d)
         legacy.update(read_config(d)["config"])
     elif d := find("skeleton-backbone"):
-        bb = load_pretrained(SkeletonBackbone, d, map_location=device)
-        skeleton, info["skeleton"] = SkeletonGenerator.from_backbone(bb).eval(), label(d) + " (no adapters)"
+        skeleton, info["skeleton"] = load_skeleton_model(d, device=device), label(d) + " (no adapters)"
     if d := find("skinning-predictor"):
         skinning, info["skinning"] = load_pretrained(SkinningPredictor, d, map_location=device), label(d)
         legacy.update(read_config(d)["config"])

@@ -90,7 +90,7 @@ def _with_kinds(module, methods: dict, splits: dict) -> dict:
 
 def run_skeleton(args, splits) -> None:
     from .. import load
-    from ..pipeline import Rigger
+    from ..pipeline import Rigger, load_skeleton_model
     from . import skeleton as sk
 
     base = load(args.weights)
@@ -109,10 +109,10 @@ def run_skeleton(args, splits) -> None:
         if name == "full":
             methods["ViP-Rig full + sketch guidance"] = sk.prompted(base, model, True)
     for folder in _folders(args.backbone, "skeleton-backbone"):  # other backbones alone (auto rig), e.g. real data
-        other = Rigger(skeleton_model=_generator(folder), visual_encoder=base.visual_encoder)
+        other = Rigger(skeleton_model=load_skeleton_model(folder), visual_encoder=base.visual_encoder)
         methods[f"backbone alone: {Path(folder).name}"] = lambda c, r=other: r.generate_skeleton(c.mesh, view=c.view)
     for folder in _folders(args.generator, "skeleton-generator"):  # other trained generators, free and guided
-        gen = _generator(folder)
+        gen = load_skeleton_model(folder)
         methods[f"ViP-Rig {Path(folder).name}"] = sk.prompted(base, gen, False)
         methods[f"ViP-Rig {Path(folder).name} + sketch guidance"] = sk.prompted(base, gen, True)
     if args.shipped or not any(m.startswith("ViP-Rig") for m in methods):
@@ -136,28 +136,17 @@ def _folders(folders: list[str], kind: str) -> list[str]:
     return [f for f in folders if read_config(f)["kind"] == kind]
 
 
-def _generator(folder: str):
-    """A saved `SkeletonGenerator`, or a saved `SkeletonBackbone` as a generator without adapters."""
-    from ..hub import load_pretrained, read_config
-    from ..models.skeleton_backbone import SkeletonBackbone
-    from ..models.skeleton_generator import SkeletonGenerator
-
-    if read_config(folder)["kind"] == SkeletonGenerator.kind:
-        return load_pretrained(SkeletonGenerator, folder).eval()
-    return SkeletonGenerator.from_backbone(load_pretrained(SkeletonBackbone, folder)).eval()
-
-
 def run_prompt_path(args) -> None:
     """Teacher-forced counterfactuals of the stage-1 prompt path on SynthRig val characters (`prompt_path`)."""
     from .. import load
-    from ..pipeline import Rigger
+    from ..pipeline import Rigger, load_skeleton_model
     from . import prompt_path as pp
     from .cases import synth_cases
 
     base = load(args.weights)
     riggers = {"ViP-Rig (shipped)": base}
     for folder in _folders(args.generator, "skeleton-generator"):
-        riggers[f"ViP-Rig {Path(folder).name}"] = Rigger(skeleton_model=_generator(folder),
+        riggers[f"ViP-Rig {Path(folder).name}"] = Rigger(skeleton_model=load_skeleton_model(folder),
                                                          visual_encoder=base.visual_encoder)  # fmt: skip
     cases = synth_cases("val", args.n_val)
     record("skeleton, prompt path", {"SynthRig val": pp.table(pp.evaluate(riggers, cases, "val"))}, notes=args.note)

@@ -235,16 +235,13 @@ def load_riggers(weights=None, skeleton_backbone=None, skinning_backbone=None) -
         (skeleton rigger, skinning rigger).
     """
     from ..hub import load_pretrained
-    from ..models.skeleton_backbone import SkeletonBackbone
-    from ..models.skeleton_generator import SkeletonGenerator
     from ..models.skinning_backbone import SkinningBackbone
-    from ..pipeline import Rigger, load
+    from ..pipeline import Rigger, load, load_skeleton_model
 
     base = load(weights)
     skeleton = skinning = base
     if skeleton_backbone is not None:
-        bb = load_pretrained(SkeletonBackbone, skeleton_backbone)
-        skeleton = Rigger(skeleton_model=SkeletonGenerator.from_backbone(bb).eval(), config=base.config)
+        skeleton = Rigger(skeleton_model=load_skeleton_model(skeleton_backbone), config=base.config)
     if skinning_backbone is not None:
         skinning = Rigger(skinning_model=load_pretrained(SkinningBackbone, skinning_backbone), config=base.config)
     return skeleton, skinning
