@@ -25,10 +25,6 @@ from .cases import Case
 INPUTS = ("backbone", "matching", "other variant", "blank")
 
 
-def _image(img: Image.Image) -> torch.Tensor:
-    return torch.from_numpy(np.asarray(img.convert("RGB"), np.float32) / 255.0).permute(2, 0, 1)[None]
-
-
 @torch.inference_mode()
 def case_nll(rigger, case: Case) -> dict[str, float]:
     """NLL per token of ``case.skeleton``'s tokens under the four inputs of the module docstring.
@@ -41,7 +37,7 @@ def case_nll(rigger, case: Case) -> dict[str, float]:
         ``{input: nats per token}``.
     """
     from ..models.skeleton_backbone import next_token_loss
-    from ..pipeline import _shape_latents
+    from ..pipeline import _image_tensor, _shape_latents
     from ..prompts import skeleton_prompt
     from ..prompts.positions import anchor_positions
     from ..render import render_buffers
@@ -64,7 +60,7 @@ def case_nll(rigger, case: Case) -> dict[str, float]:
     out = {"backbone": float(next_token_loss(gen.backbone(latents, t[:, :-1]), t[:, 1:], pad))}
     anchors = torch.from_numpy(anchor_positions(view, tokens))[None] if gen.config.spatial else None  # (1, T, 3)
     for name, img in images.items():
-        pixels = _image(img.resize((view.size, view.size)) if img.size != (view.size, view.size) else img)
+        pixels = _image_tensor(img)  # (1, 3, H, W) as the pipeline feeds a drawing; every image is the view's size
         prompt = rigger.visual_encoder.encode(pixels)  # (1, M, C)
         out[name] = float(gen.loss(latents, t, prompt, anchors, pixels if gen.config.sketch_read else None))
     return out
