@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from _procs import stop
 
 import viprig
 
@@ -139,11 +140,7 @@ def server(tmp_path_factory):
                 pytest.fail("app did not start:\n" + (root / "server.log").read_text()[-3000:])
             time.sleep(0.5)
     yield {"url": url, "tmp": tmp, "cache": cache, "stats": stats, "root": root, "log": root / "server.log"}
-    proc.terminate()
-    try:
-        proc.wait(timeout=15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+    stop(proc, timeout=15)
     log.close()
 
 

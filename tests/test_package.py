@@ -16,6 +16,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from _procs import stop
 from _toy import toy_rig
 
 REPO = Path(__file__).resolve().parents[1]
@@ -96,12 +97,7 @@ def test_console_command_serves_the_app(elsewhere):
         assert "ViP-Rig" in page + config
         assert "__viprigEditors" in config  # launched with the page script the drawing buttons rely on
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop(proc, timeout=20)
         log.close()
     proc = _run(str(VIPRIG), "app", "--example", "nope.glb", cwd=elsewhere)
     assert proc.returncode == 2 and "unknown example 'nope.glb'" in proc.stderr, proc.stderr
