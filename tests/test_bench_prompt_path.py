@@ -76,3 +76,19 @@ def test_bench_rows_for_saved_models_take_each_stage_its_own(tmp_path):
     for k, v in gen.backbone.state_dict().items():
         assert torch.equal(from_bb.backbone.state_dict()[k], v), k
     assert isinstance(load_skeleton_model(str(tmp_path / "gen")), SkeletonGenerator)
+
+
+def test_skinning_counterfactual_scores_three_prompts_and_tabulates_the_gap():
+    import dataclasses
+
+    from viprig import load
+    from viprig.synth import generate_character, split_seeds
+
+    rigger = load()
+    rigger = dataclasses.replace(rigger, config=dataclasses.replace(rigger.config, level_match=False))
+    ch = generate_character(split_seeds("val", 1)[0])
+    row = pp.skinning_case_l1(rigger, ch, variant=len(ch.variants))  # wraps to variant 0
+    assert set(row) == set(pp.SKIN_INPUTS) and all(0.0 <= v <= 2.0 for v in row.values())
+    assert row["matching"] != row["other style"]  # the painting reaches the weights
+    t = pp.skinning_table([row, row])
+    assert t["rows"][0][-1] == 2 and t["rows"][0][4] == pytest.approx(row["other style"] - row["matching"])

@@ -150,6 +150,19 @@ def run_prompt_path(args) -> None:
                                                          visual_encoder=base.visual_encoder)  # fmt: skip
     cases = synth_cases("val", args.n_val)
     record("skeleton, prompt path", {"SynthRig val": pp.table(pp.evaluate(riggers, cases, "val"))}, notes=args.note)
+    if base.skinning_model is not None and base.visual_encoder is not None:  # stage 2, the learned path alone
+        from tqdm import tqdm
+
+        from ..synth import generate_character, split_seeds
+
+        alone = replace(base, config=replace(base.config, level_match=False))
+        rows = [pp.skinning_case_l1(alone, generate_character(s), variant=s) for s in
+                tqdm(split_seeds("val", args.n_val), desc="skinning counterfactual", leave=False)]  # fmt: skip
+        note = (
+            "The shipped skinning predictor with level matching off (the learned prompt path alone): each val "
+            "character's rig, L1 to weight style 0 under its own painting, another style's, and none."
+        )
+        record("skinning, prompt path", {"SynthRig val": pp.skinning_table(rows)}, notes=[note])
 
 
 def run_skinning(args, splits) -> None:

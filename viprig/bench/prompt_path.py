@@ -98,3 +98,51 @@ def table(results: dict[str, dict]) -> dict:
     cols = ["model", *(f"NLL {k}" for k in INPUTS), "gap (other − matching)", "gap s.e.", "matching wins %",
             "blank − backbone", "n"]  # fmt: skip
     return {"columns": cols, "rows": rows}
+
+
+# ------------------------------------------------------------------------------------------------- stage 2
+
+SKIN_INPUTS = ("no prompt (backbone)", "matching", "other style")
+
+
+def skinning_case_l1(rigger, character, variant: int = 0, style: int = 0) -> dict[str, float]:
+    """L1 to one weight style of a SynthRig character under three rigidity prompts, the learned path alone.
+
+    The stage-2 counterfactual: the prompt painted from the target style's own weights, the prompt painted from
+    another style of the same rig (same mesh, skeleton and view), and no prompt (the backbone alone; the API refuses
+    a painting with nothing painted). Call it with a rigger whose level matching is off, so no rule reads the paint.
+
+    Args:
+        rigger: a `viprig.Rigger` with a `SkinningPredictor` and the visual encoder.
+        character: a `viprig.synth` character with ``num_styles >= 2``.
+        variant, style: the rig variant (modulo the character's count) and the target style.
+
+    Returns:
+        ``{input: L1}``.
+    """
+    from .. import metrics
+    from ..prompts import rigidity_prompt
+    from ..view_select import select_view
+
+    variant %= len(character.variants)
+    sk, mesh = character.variants[variant], character.mesh
+    target = character.skin(variant, style)
+    other = character.skin(variant, (style + 1) % character.num_styles)
+    view, _ = select_view(mesh, sk)
+    preds = {
+        "no prompt (backbone)": rigger.predict_skinning(mesh, sk),
+        "matching": rigger.predict_skinning(mesh, sk, rigidity_prompt(mesh, target, view), view),
+        "other style": rigger.predict_skinning(mesh, sk, rigidity_prompt(mesh, other, view), view),
+    }
+    return {k: float(metrics.skinning_prl(w, target)["l1"]) for k, w in preds.items()}
+
+
+def skinning_table(rows: list[dict[str, float]]) -> dict:
+    """Mean L1 under each input, and the gap (other style − matching) with its standard error."""
+    gaps = np.array([r["other style"] - r["matching"] for r in rows])
+    se = float(gaps.std(ddof=1) / np.sqrt(len(gaps))) if len(gaps) > 1 else float("nan")
+    mean = [float(np.mean([r[k] for r in rows])) for k in SKIN_INPUTS]
+    won = float((gaps > 0).mean() * 100) if len(gaps) else float("nan")
+    cols = [*(f"L1 {k}" for k in SKIN_INPUTS), "gap (other − matching)", "gap s.e.", "matching wins %", "n"]
+    return {"columns": ["model", *cols], "rows": [["ViP-Rig (shipped), no level match", *mean, float(gaps.mean()),
+                                                   se, won, len(rows)]]}  # fmt: skip

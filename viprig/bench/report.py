@@ -29,6 +29,7 @@ SECTIONS = (
     "skeleton, partial drawings",
     "skinning",
     "skinning, real rigs",
+    "skinning, prompt path",
     "controllability",
     "speed",
     "data",
