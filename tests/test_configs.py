@@ -34,6 +34,7 @@ TINY = {
     "skinning-backbone": [*TINY_SHAPE, "model.dim=16", "model.heads=2", "model.joint_depth=1", "model.hop_embed_dim=8"],
     "skinning-adapters": ["model.vis_dim=16", "model.prompt_dim=16", "model.num_queries=4", "model.resampler_depth=1",
                           "model.heads=2", "model.gamma_hidden=8"],
+    "skeleton-pointer": ["hidden=4"],
 }  # fmt: skip
 MEDIA = 16  # width of the tiny visual encoder's tokens
 SHIPPED = {  # the recipe each job's defaults must equal
@@ -119,6 +120,22 @@ def build(name: str, cfg) -> tuple[torch.nn.Module, list[torch.nn.Parameter], di
         if gen.config.sketch_read:
             batch["image"] = torch.rand(2, 3, 32, 32, generator=g)
         return AdapterLoss(gen), gen.trainable_parameters(), batch
+    if name == "skeleton-pointer":
+        from viprig.models.skeleton_generator import SkeletonGenerator, SkeletonGeneratorConfig
+        from viprig.models.sketch_pointer import PointerState, sequence_inputs
+        from viprig.train.skeleton_pointer import PointerLoss, _Example, batch_of
+
+        bb = _skeleton_backbone().config
+        gen = SkeletonGenerator(SkeletonGeneratorConfig(backbone=bb, media_dim=MEDIA, pointer=True,
+                                                        pointer_hidden=cfg.hidden)).requires_grad_(False)  # fmt: skip
+        gen.pointer.requires_grad_(True)
+        tokens = _tokens(1)[0].tolist()
+        sk = SkeletonTokenizer().decode(tokens)
+        edges = [(j, int(p)) for j, p in enumerate(sk.parents) if p >= 0]
+        state = PointerState(sk.joints + 0.01, edges, [[0.0, 0.0, -1.0]] * sk.num_joints)
+        logp = torch.log_softmax(torch.randn(len(tokens) - 1, bb.vocab_size, generator=g), -1)
+        ex = _Example(logp, torch.tensor(tokens[1:]), sequence_inputs(state, tokens))
+        return PointerLoss(gen), gen.pointer_parameters(), batch_of([ex, ex])
     if name == "skinning-backbone":
         from viprig.models.skinning_backbone import SkinningBackbone
         from viprig.train.skinning import BackboneLoss

@@ -331,3 +331,26 @@ def test_ddp_two_cpu_processes(tmp_path):
     assert (out / "model.safetensors").is_file()
     log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log] == [1, 2]
+
+
+def test_pointer_job_trains_only_the_pointer_with_dagger_rounds_and_resumes(tmp_path, frozen_parts):
+    from viprig.train.skeleton_adapters import train_adapters as _adapters
+    from viprig.train.skeleton_pointer import SkeletonPointerJob, train_pointer
+
+    _, bb, vis = frozen_parts
+    base = SkeletonAdaptersJob(train=tiny_train(2), backbone=str(bb), visual=str(vis), out=str(tmp_path / "gen"))
+    base.model.num_queries, base.model.resampler_depth, base.model.read_size = 4, 1, 3
+    samples = fake_samples(3)
+    _adapters(base, samples, prompt_fn=fake_prompts)
+    job = SkeletonPointerJob(generator=str(tmp_path / "gen"), visual=str(vis), out=str(tmp_path / "ptr"), hidden=4,
+                             steps=3, batch_size=2, rounds=1, rollouts=2, partial_share=0.5)  # fmt: skip
+    summary = train_pointer(job, samples)
+    assert [r["phase"] for r in summary["log"]] == [0, 1]
+    assert summary["log"][1]["examples"] > summary["log"][0]["examples"]  # the rollouts were aggregated
+    src, gen = load_pretrained(SkeletonGenerator, tmp_path / "gen"), load_pretrained(SkeletonGenerator, job.out)
+    assert gen.config.pointer and float(gen.pointer.gate.detach()) != 0  # the pointer trained
+    for k, v in src.state_dict().items():  # and nothing else moved
+        assert torch.equal(gen.state_dict()[k], v), k
+    # one more round on resume: the finished phases are not redone
+    job.rounds = 2
+    assert [r["phase"] for r in train_pointer(job, samples, resume=True)["log"]] == [0, 1, 2]

@@ -175,6 +175,11 @@ class Rigger:
 
             opts = {"sigma_uv": c.guide_sigma_uv, "sigma_depth": c.guide_sigma_depth, "eps": c.guide_eps}
             guide = sketch_guide(mesh, sketch, buffers=buffers, **opts)
+        pointer = None
+        if sketch is not None and model.pointer is not None:
+            from .sketch import sketch_pointer_state
+
+            pointer = sketch_pointer_state(mesh, sketch, buffers=buffers)
         progress(0.2, "encoding the shape")
         with torch.inference_mode():
             latents = _shape_latents(model.backbone, mesh)
@@ -182,7 +187,7 @@ class Rigger:
             tokens = self._prompt_tokens(pixels)
             progress(0.4, "generating joints")
             skeleton = model.generate(
-                latents, tokens, options, guide=guide, prompt_image=pixels,
+                latents, tokens, options, guide=guide, pointer=pointer, prompt_image=pixels,
                 project=None if sketch is None else partial(view_positions, sketch.view),
             )  # fmt: skip
         progress(0.95, "naming the bones")

@@ -18,6 +18,7 @@ from scipy.sparse.csgraph import minimum_spanning_tree
 
 from .errors import RigError
 from .models.sketch_guidance import SketchGuide
+from .models.sketch_pointer import PointerState
 from .prompts.drawing import _as_array  # the drawing readers' validation: any image form, RigError otherwise
 from .prompts.parsed import SkeletonSketch
 from .prompts.skeletal import BONE_COLOR, JOINT_COLOR
@@ -220,6 +221,22 @@ def sketch_guide(
     sketch = _as_sketch(sketch, view)
     joints = np.asarray(sketch_skeleton(mesh, sketch, buffers=buffers).joints, np.float64)  # in drawing order
     return SketchGuide(joints, sketch.bones, view_rays(sketch.view, joints), **options)
+
+
+def sketch_pointer_state(
+    mesh: trimesh.Trimesh, sketch, view: View | None = None, *, buffers: RenderBuffers | None = None
+) -> PointerState:
+    """The drawn joints, lifted into the mesh, as a fresh `PointerState` for a generator's learned pointer.
+
+    Args:
+        mesh, sketch, view, buffers: as for `sketch_skeleton`, which lifts the joints.
+
+    Returns:
+        A fresh state for one decoding run (or one teacher-forced sequence).
+    """
+    sketch = _as_sketch(sketch, view)
+    joints = np.asarray(sketch_skeleton(mesh, sketch, buffers=buffers).joints, np.float64)  # in drawing order
+    return PointerState(joints, sketch.bones, view_rays(sketch.view, joints))
 
 
 def _as_sketch(sketch, view: View | None) -> SkeletonSketch:

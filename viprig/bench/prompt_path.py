@@ -62,8 +62,22 @@ def case_nll(rigger, case: Case) -> dict[str, float]:
     for name, img in images.items():
         pixels = _image_tensor(img)  # (1, 3, H, W) as the pipeline feeds a drawing; every image is the view's size
         prompt = rigger.visual_encoder.encode(pixels)  # (1, M, C)
-        out[name] = float(gen.loss(latents, t, prompt, anchors, pixels if gen.config.sketch_read else None))
+        pointer = None if name == "blank" else _pointer_inputs(gen, case.mesh, img, view, buffers, tokens)
+        out[name] = float(gen.loss(latents, t, prompt, anchors, pixels if gen.config.sketch_read else None, pointer))
     return out
+
+
+def _pointer_inputs(gen, mesh, image, view, buffers, tokens: list[int]) -> dict[str, torch.Tensor] | None:
+    """A pointer model's inputs for a drawing (its joints lifted as the pipeline lifts them); None for others.
+
+    A blank rendering has no drawn joints, so the pipeline gives the pointer nothing to read (it adds 0).
+    """
+    if gen.pointer is None:
+        return None
+    from ..models.sketch_pointer import collate, sequence_inputs
+    from ..sketch import sketch_pointer_state
+
+    return collate([sequence_inputs(sketch_pointer_state(mesh, image, view, buffers=buffers), tokens)], len(tokens) - 1)
 
 
 def evaluate(riggers: dict, cases: list[Case], desc: str) -> dict[str, dict]:

@@ -19,6 +19,7 @@ from ..skeleton import MAX_JOINTS
 from ..tokenizer import AnchorTracker, SkeletonTokenizer
 from .decode_options import DecodeOptions
 from .sketch_guidance import SketchGuide
+from .sketch_pointer import PointerState
 
 MAX_BONE_TOKENS = 7  # BRANCH + 3 parent bins + 3 joint bins
 Projector = Callable[[np.ndarray], np.ndarray]  # (N, 3) model-frame points -> (N, 3) (u, v, visible) in the view
@@ -34,11 +35,14 @@ def decode_tokens(
     project: Projector | None = None,
     prompt_image: torch.Tensor | None = None,
     guide: SketchGuide | None = None,
+    pointer: PointerState | None = None,
+    observe: Callable[[torch.Tensor, int], None] | None = None,
 ) -> list[int]:
     """Decode one token sequence ``[BOS, …, EOS]`` of ``model`` (a `SkeletonGenerator`).
 
     See `SkeletonGenerator.generate` for the arguments; raises `RigError` for bad ones or when decoding
-    cannot close the tree.
+    cannot close the tree. ``observe(logits, token)``, when given, sees every step's logits of the network
+    (before the pointer and the guide) and the token picked, before any state takes it (training rollouts).
     """
     options = options if options is not None else DecodeOptions()
     greedy, temperature, top_k, top_p = options.greedy, options.temperature, options.top_k, options.top_p
@@ -82,6 +86,9 @@ def decode_tokens(
     grammar.step(b.bos_id)
     if guide is not None:
         guide.step(b.bos_id)
+    pointer = pointer if model.pointer is not None and pointer is not None and pointer.num_candidates else None
+    if pointer is not None:
+        pointer.step(b.bos_id)
     if spatial:
         hook.at(model._positions(P, add_anchor(b.bos_id).to(prefix)))
     x = torch.cat([prefix, model.backbone.embed_tokens(torch.tensor([tokens], device=prefix.device))], dim=1)
@@ -100,15 +107,20 @@ def decode_tokens(
             mask[b.eos_id] = True
         if not mask.any():
             raise RigError(f"Skeleton decoding reached a state with no allowed token after {len(tokens)} tokens.")
-        logits = model.backbone.logits(h).float().cpu()  # (V,)
+        net = model.backbone.logits(h).float().cpu()  # (V,)
+        logits = net if pointer is None else net + model.pointer.step_bias(net, pointer)
         if guide is not None:
             logits = logits + torch.from_numpy(guide.log_potential())
         tok = pick_token(logits, mask, greedy=greedy, temperature=temperature, top_k=top_k, top_p=top_p, gen=gen)
+        if observe is not None:
+            observe(net, tok)
         closes_joint = grammar.pending == 1
         grammar.step(tok)
         tokens.append(tok)
         if guide is not None:
             guide.step(tok)
+        if pointer is not None:
+            pointer.step(tok)
         if closes_joint:
             seen.setdefault((tokens[-3], tokens[-2]), []).append(tok)
         if tok == b.eos_id:

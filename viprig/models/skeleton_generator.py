@@ -33,6 +33,7 @@ from .adapters import GatedAdapter, ImageRead, PerceiverResampler, SpatialAdapte
 from .decode_options import DECODE_FIELDS, DecodeOptions
 from .skeleton_backbone import SkeletonBackbone, SkeletonBackboneConfig, next_token_loss
 from .skeleton_decoding import decode_tokens
+from .sketch_pointer import SketchPointer
 
 FUSIONS = ("full", "ca2", "ca4", "prefix")
 
@@ -55,6 +56,8 @@ class SkeletonGeneratorConfig:
         pos_freqs: Fourier octaves of the position encodings (spatial only).
         sketch_read: the adapters also read the prompt image around each token's anchor (spatial only):
             ``read_size`` samples per side at each half-width of ``read_radii`` (image frame).
+        pointer: also the learned token-frame path over the lifted drawing (`viprig.models.sketch_pointer`),
+            a bias on the logits trained in its own stage after the adapters; ``pointer_hidden`` is its width.
     """
 
     backbone: SkeletonBackboneConfig = field(default_factory=SkeletonBackboneConfig)
@@ -70,6 +73,8 @@ class SkeletonGeneratorConfig:
     sketch_read: bool = False
     read_size: int = 9
     read_radii: tuple[float, ...] = (0.08, 0.3)
+    pointer: bool = False
+    pointer_hidden: int = 32
 
     # Written by earlier versions: decoding options now in `viprig.pipeline.PipelineConfig`, and variants
     # measured and not shipped (docs/DEVIATIONS.md); loading drops them, or refuses a variant that was on.
@@ -116,6 +121,7 @@ class SkeletonGenerator(nn.Module):
         self.image_read = (
             ImageRead(dim=b.dim, size=c.read_size, radii=tuple(c.read_radii), hidden=b.dim) if c.sketch_read else None
         )
+        self.pointer = SketchPointer(hidden=c.pointer_hidden) if c.pointer else None
         block = {"dim": b.dim, "context_dim": b.dim, "heads": c.adapter_heads, "ff_mult": c.adapter_ff_mult}
         self.adapters = nn.ModuleDict(
             {
@@ -152,6 +158,10 @@ class SkeletonGenerator(nn.Module):
         """The parameters of the adapter stage: resampler, adapters (and the image read)."""
         mods = [self.resampler, self.adapters] + ([self.image_read] if self.image_read is not None else [])
         return [p for m in mods for p in m.parameters()]
+
+    def pointer_parameters(self) -> list[nn.Parameter]:
+        """The parameters of the pointer stage (none without a pointer)."""
+        return [] if self.pointer is None else list(self.pointer.parameters())
 
     def encode_prompt(self, prompt_tokens: torch.Tensor) -> torch.Tensor:
         """``Z_skel = R_skel(E_vis(I))``: (B, M, media_dim) visual tokens of the skeletal prompt → (B, K, D)."""
@@ -195,6 +205,7 @@ class SkeletonGenerator(nn.Module):
         prompt_tokens: torch.Tensor | None = None,
         anchor_pos: torch.Tensor | None = None,
         prompt_image: torch.Tensor | None = None,
+        pointer_inputs: dict[str, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """Teacher-forced logits.
 
@@ -205,6 +216,8 @@ class SkeletonGenerator(nn.Module):
             anchor_pos: (B, T, 3) ``(u, v, visible)`` of each token's anchor in the prompt view (spatial
                 models; without it their adapters attend by content alone).
             prompt_image: (B, 3, H, W) prompt images in [0, 1], read by a ``sketch_read`` model.
+            pointer_inputs: `viprig.models.sketch_pointer.collate` of the lifted drawing over the same (B, T),
+                read by a ``pointer`` model (ignored by others).
 
         Returns:
             (B, T, V) logits; position t predicts token t + 1.
@@ -213,7 +226,10 @@ class SkeletonGenerator(nn.Module):
         prefix = self._prefix(shape_latents, z)
         x = torch.cat([prefix, self.backbone.embed_tokens(tokens)], dim=1)  # (B, P + T, D)
         h = self.backbone.run(x, hook=self._hook(z, self._positions(prefix.shape[1], anchor_pos), image=prompt_image))
-        return self.backbone.logits(h[:, prefix.shape[1] :])
+        logits = self.backbone.logits(h[:, prefix.shape[1] :])
+        if self.pointer is not None and pointer_inputs is not None:
+            logits = logits + self.pointer(logits, pointer_inputs)
+        return logits
 
     def loss(
         self,
@@ -222,13 +238,15 @@ class SkeletonGenerator(nn.Module):
         prompt_tokens: torch.Tensor | None = None,
         anchor_pos: torch.Tensor | None = None,
         prompt_image: torch.Tensor | None = None,
+        pointer_inputs: dict[str, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """Next-token cross-entropy of full sequences (B, T) ``[BOS … EOS PAD…]``, PAD ignored.
 
-        ``anchor_pos`` (B, T, 3) is aligned with ``tokens``; ``prompt_image`` as in `forward`.
+        ``anchor_pos`` (B, T, 3) is aligned with ``tokens``; ``prompt_image`` as in `forward`;
+        ``pointer_inputs`` covers the T - 1 predicting steps.
         """
         pos = None if anchor_pos is None else anchor_pos[:, :-1]
-        logits = self.forward(shape_latents, tokens[:, :-1], prompt_tokens, pos, prompt_image)
+        logits = self.forward(shape_latents, tokens[:, :-1], prompt_tokens, pos, prompt_image, pointer_inputs)
         return next_token_loss(logits, tokens[:, 1:], self.config.backbone.pad_id)
 
     # ------------------------------------------------------------------------------------- decoding
@@ -257,7 +275,9 @@ class SkeletonGenerator(nn.Module):
                 (`viprig.prompts.positions.view_positions` bound to it; a ``spatial`` model with a prompt needs
                 it); ``prompt_image``, the (1, 3, H, W) prompt in [0, 1] (a ``sketch_read`` model with a prompt
                 needs it, others ignore it); ``guide``, a fresh `viprig.models.sketch_guidance.SketchGuide`
-                whose log-potentials are added to the logits at every step (with or without a prompt).
+                whose log-potentials are added to the logits at every step (with or without a prompt);
+                ``pointer``, a fresh `viprig.models.sketch_pointer.PointerState` of the lifted drawing, read by a
+                ``pointer`` model (others ignore it).
 
         Returns:
             A valid `Skeleton` (joints numbered in sequence order, root 0).

@@ -2,12 +2,20 @@
 
 Jobs: ``visual-encoder`` (`viprig.train.visual`), ``skeleton-backbone`` (`viprig.train.skeleton`),
 ``skeleton-adapters`` (`viprig.train.skeleton_adapters`), ``skinning-backbone`` (`viprig.train.skinning`),
-``skinning-adapters`` (`viprig.train.skinning_adapters`). Recipes (``configs/*.json``) are loaded by
+``skinning-adapters`` (`viprig.train.skinning_adapters`), ``skeleton-pointer``
+(`viprig.train.skeleton_pointer`). Recipes (``configs/*.json``) are loaded by
 `viprig.train.recipes`; both adapter jobs build on `viprig.train.adapters`, every job on
 `viprig.train.common` and the shared loop (AdamW + OneCycle, checkpoints, logs, DDP) in `viprig.train.loop`.
 """
 
-JOBS = ("visual-encoder", "skeleton-backbone", "skeleton-adapters", "skinning-backbone", "skinning-adapters")
+JOBS = (
+    "visual-encoder",
+    "skeleton-backbone",
+    "skeleton-adapters",
+    "skinning-backbone",
+    "skinning-adapters",
+    "skeleton-pointer",
+)
 
 from .loop import TrainConfig, fit, init_distributed, job_config  # noqa: E402
 

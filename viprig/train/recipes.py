@@ -32,7 +32,7 @@ class JobKind:
 
 def job_kinds() -> dict[str, JobKind]:
     """Every job by name (the job modules are imported here, not when `viprig.train` is)."""
-    from . import skeleton, skeleton_adapters, skinning, skinning_adapters, visual
+    from . import skeleton, skeleton_adapters, skeleton_pointer, skinning, skinning_adapters, visual
 
     kinds = [
         JobKind("visual-encoder", visual.VisualEncoderJob, visual.run),
@@ -40,6 +40,7 @@ def job_kinds() -> dict[str, JobKind]:
         JobKind("skeleton-adapters", skeleton.SkeletonAdaptersJob, skeleton_adapters.run),
         JobKind("skinning-backbone", skinning.SkinningBackboneJob, skinning.run),
         JobKind("skinning-adapters", skinning.SkinningAdaptersJob, skinning_adapters.run),
+        JobKind("skeleton-pointer", skeleton_pointer.SkeletonPointerJob, skeleton_pointer.run),
     ]
     assert tuple(k.name for k in kinds) == JOBS, "viprig.train.JOBS and the job kinds disagree"
     return {k.name: k for k in kinds}

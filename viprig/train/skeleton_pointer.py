@@ -1,0 +1,298 @@
+"""Stage-1 pointer training (``skeleton-pointer``): a frozen generator, a trainable `SketchPointer` (issue 18).
+
+Two kinds of example, each a character's target rig with its skeletal prompt drawn, parsed and lifted as the
+app does (`viprig.sketch.sketch_pointer_state`):
+
+- **teacher forcing**: the target rig's tokens, the generator's logits on them and the pointer's inputs;
+- **DAgger rollouts** (``rounds``): the current pointer decodes freely (no guide) and every state it visits is
+  labelled by an expert that knows the answer: the generator's logits times a tight `SketchGuide` built from the
+  *ground-truth* joints and bones. So the pointer learns to recover from its own mistakes (a model trained on
+  clean prefixes only drifts and stops early, stage1-diagnosis.md), and, since the expert sees true depth and
+  the pointer only the lift, what it learns is not the hand-made guide's rule.
+
+The generator's frozen logits are cached (log-softmax, float16) with the inputs, so a step costs the pointer only.
+Checkpoints after every phase; ``--resume`` continues from the last finished one.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from ..errors import RigError
+from ..models.decode_options import DecodeOptions
+from ..models.skeleton_backbone import next_token_loss
+from ..models.skeleton_generator import SkeletonGenerator
+from ..models.sketch_guidance import SketchGuide
+from ..models.sketch_pointer import PointerInputs, collate
+from ..tokenizer import PAD, GrammarState, SkeletonTokenizer
+from .common import default_view, image_tensor, load_synth, sample_seed
+from .loop import seed_everything_for_job
+from .skeleton import point_features
+
+
+@dataclass
+class SkeletonPointerJob:
+    """``python -m viprig.train skeleton-pointer``.
+
+    Attributes:
+        generator: folder of the trained generator the pointer rides on (frozen).
+        visual: folder of the frozen visual encoder (the generator's image path reads it).
+        data: SynthRig folder (characters the backbone never saw: its adapters' pool).
+        split: data split.
+        max_samples: samples used (0: all); one prompt each, drawn with the sample's own perturbation seed.
+        out: output folder.
+        hidden: the pointer's scorer width.
+        steps: optimizer steps per phase (teacher forcing, then each round).
+        batch_size: sequences per step.
+        lr: Adam learning rate.
+        rounds: DAgger rounds after teacher forcing.
+        rollouts: samples decoded per round (the first ones, cycling through the pool round by round).
+        expert_sigma: spread of the expert's ground-truth guide, in bins.
+        partial_share: share of the samples whose prompt is drawn from part of the rig (the drop modes of
+            `viprig.bench.partial`, cycling), the target staying the whole rig: completion is learned there.
+        seed: seeds data order and prompts.
+    """
+
+    generator: str = "runs/skeleton-generator-fresh"
+    visual: str = "assets/checkpoints/visual-encoder"
+    data: str = "data/synthrig-fresh"
+    split: str = "train"
+    max_samples: int = 600
+    out: str = "runs/skeleton-pointer"
+    hidden: int = 32
+    steps: int = 400
+    batch_size: int = 8
+    lr: float = 3e-3
+    rounds: int = 2
+    rollouts: int = 150
+    expert_sigma: float = 0.7
+    partial_share: float = 0.0
+    seed: int = 0
+
+
+@dataclass
+class _Example:
+    logp: torch.Tensor  # (T, V) float16 log-softmax of the frozen generator
+    target: torch.Tensor  # (T,) next token (PAD-free)
+    inputs: PointerInputs
+
+
+@dataclass
+class _Prompted:
+    """One sample with its drawing, ready to score or decode."""
+
+    sample: object
+    view: object
+    latents: torch.Tensor  # (1, L, Ds)
+    prompt: torch.Tensor  # (1, M, C)
+    pixels: torch.Tensor  # (1, 3, H, W)
+    make_state: object  # () -> fresh PointerState
+    extra: dict = field(default_factory=dict)
+
+
+def build(job: SkeletonPointerJob) -> tuple[SkeletonGenerator, torch.nn.Module]:
+    """The job's generator with a fresh pointer (everything else frozen) and the visual encoder."""
+    from ..hub import load_config, load_pretrained
+    from ..models.skeleton_generator import SkeletonGeneratorConfig
+    from ..models.visual_encoder import VisualEncoder
+
+    base = load_config(SkeletonGeneratorConfig, job.generator)
+    gen = SkeletonGenerator(SkeletonGeneratorConfig(**{**vars(base), "pointer": True, "pointer_hidden": job.hidden}))
+    src = load_pretrained(SkeletonGenerator, job.generator)
+    missing, unexpected = gen.load_state_dict(src.state_dict(), strict=False)
+    if unexpected or any(not k.startswith("pointer.") for k in missing):
+        raise RigError(f"{job.generator} does not match the pointer generator: {missing[:3]} {unexpected[:3]}")
+    gen.requires_grad_(False)
+    gen.pointer.requires_grad_(True)
+    return gen.eval(), load_pretrained(VisualEncoder, job.visual).requires_grad_(False).eval()
+
+
+@torch.no_grad()
+def prompted(samples: list, gen: SkeletonGenerator, visual, seed: int, partial_share: float = 0.0) -> list[_Prompted]:
+    """Draw, parse and lift each sample's prompt; samples whose drawing cannot be read are skipped.
+
+    A ``partial_share`` of them (chosen by a seeded draw per sample) are drawn from part of their rig.
+    """
+    from ..bench.partial import MODES, drawn_joints, drawn_part  # the drop modes are plain skeleton operations
+    from ..prompts import skeleton_prompt
+    from ..render import render_buffers
+    from ..sketch import _as_sketch, sketch_pointer_state
+
+    points = point_features(samples, gen.config.backbone.shape.num_points, seed)
+    out = []
+    for i, s in enumerate(tqdm(samples, desc="prompts", leave=False)):
+        view = default_view(s)
+        buffers = render_buffers(s.mesh, view)
+        drawn = s.skeleton
+        rng = np.random.default_rng([seed, i, 18])
+        if rng.random() < partial_share:
+            mode = list(MODES)[i % len(MODES)]
+            drawn = drawn_part(s.skeleton, drawn_joints(s.skeleton, mode, [seed, i]))
+        img = skeleton_prompt(s.mesh, drawn, view, sample_seed(seed, i), buffers=buffers)
+        try:
+            sketch = _as_sketch(img, view)
+            sketch_pointer_state(s.mesh, sketch, buffers=buffers)
+        except RigError:
+            continue
+        pixels = image_tensor(sketch.image)[None]
+        out.append(
+            _Prompted(
+                s, view, gen.backbone.encode_shape(points[i : i + 1]), visual.encode(pixels), pixels,
+                partial(sketch_pointer_state, s.mesh, sketch, buffers=buffers),
+            )
+        )  # fmt: skip
+    return out
+
+
+@torch.no_grad()
+def teacher_example(p: _Prompted, gen: SkeletonGenerator) -> _Example:
+    """The target rig's tokens with the frozen generator's logits and the pointer's inputs."""
+    from ..models.sketch_pointer import sequence_inputs
+    from ..prompts.positions import anchor_positions
+
+    tokens = SkeletonTokenizer().encode(p.sample.skeleton)
+    t = torch.tensor(tokens)[None]
+    anchors = torch.from_numpy(anchor_positions(p.view, tokens))[None, :-1] if gen.config.spatial else None
+    logits = gen.forward(p.latents, t[:, :-1], p.prompt, anchors, p.pixels)[0]
+    return _Example(torch.log_softmax(logits, -1).half(), t[0, 1:], sequence_inputs(p.make_state(), tokens))
+
+
+@torch.no_grad()
+def rollout_example(p: _Prompted, gen: SkeletonGenerator, sigma: float) -> _Example | None:
+    """The pointer decodes freely; each visited state is labelled by the ground-truth expert (module docstring)."""
+    from ..prompts.positions import view_positions
+    from ..sketch import view_rays
+
+    sk = p.sample.skeleton
+    edges = np.array([(j, int(q)) for j, q in enumerate(sk.parents) if q >= 0], np.int64).reshape(-1, 2)
+    expert = SketchGuide(sk.joints, edges, view_rays(p.view, sk.joints), sigma_uv=sigma, sigma_depth=sigma)
+    grammar, state = GrammarState(), p.make_state()
+    expert.step(gen.config.backbone.bos_id)
+    grammar.step(gen.config.backbone.bos_id)
+    rows, logps, targets = [], [], []
+
+    def observe(net: torch.Tensor, tok: int) -> None:
+        mask = torch.from_numpy(grammar.mask().copy())
+        best = (net + torch.from_numpy(expert.log_potential())).masked_fill(~mask, float("-inf")).argmax()
+        logps.append(torch.log_softmax(net, -1).half())
+        targets.append(int(best))
+        rows.append(state.inputs())
+        for x in (expert, grammar, state):
+            x.step(tok)
+
+    state.step(gen.config.backbone.bos_id)
+    opts = DecodeOptions(max_joints=min(2 * sk.num_joints + 4, 128))
+    try:
+        gen.generate_tokens(
+            p.latents, p.prompt, opts, project=partial(view_positions, p.view), prompt_image=p.pixels,
+            pointer=p.make_state(), observe=observe,
+        )  # fmt: skip
+    except RigError:
+        pass  # a rollout that cannot close the tree still labels the states it visited
+    if not rows:
+        return None
+    inputs = PointerInputs(*(np.stack([r[i] for r in rows]) for i in range(6)))
+    return _Example(torch.stack(logps), torch.tensor(targets), inputs)
+
+
+class PointerLoss(torch.nn.Module):
+    """``(logp, target, **inputs) -> CE`` of the frozen generator's cached logits plus the pointer's bias."""
+
+    def __init__(self, generator: SkeletonGenerator) -> None:
+        super().__init__()
+        self.generator = generator
+
+    def forward(self, logp: torch.Tensor, target: torch.Tensor, **inputs: torch.Tensor) -> torch.Tensor:
+        """``logp`` (B, T, V) cached log-softmax, ``target`` (B, T) next tokens (PAD ignored), `collate` inputs."""
+        return next_token_loss(logp + self.generator.pointer(logp, inputs), target, PAD)
+
+
+def batch_of(examples: list[_Example]) -> dict[str, torch.Tensor]:
+    """Examples padded to one (B, T) batch for `PointerLoss`."""
+    T = max(len(e.target) for e in examples)
+    logp = torch.zeros(len(examples), T, examples[0].logp.shape[-1])
+    target = torch.full((len(examples), T), PAD, dtype=torch.long)
+    for i, e in enumerate(examples):
+        logp[i, : len(e.target)], target[i, : len(e.target)] = e.logp.float(), e.target
+    return {"logp": logp, "target": target, **collate([e.inputs for e in examples], T)}
+
+
+def fit_pointer(gen: SkeletonGenerator, examples: list[_Example], *, steps: int, batch_size: int, lr: float,
+                seed: int) -> list[float]:  # fmt: skip
+    """Adam on the pointer alone over ``examples``; returns the loss of every step."""
+    loss_fn = PointerLoss(gen)
+    opt = torch.optim.Adam(gen.pointer_parameters(), lr=lr)
+    rng = np.random.default_rng(seed)
+    losses = []
+    for _ in tqdm(range(steps), desc="pointer", leave=False):
+        idx = rng.choice(len(examples), size=min(batch_size, len(examples)), replace=False)
+        loss = loss_fn(**batch_of([examples[i] for i in idx]))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    return losses
+
+
+def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = False) -> dict:
+    """Teacher forcing, then ``job.rounds`` of DAgger; saves the generator with its pointer to ``job.out``.
+
+    Args:
+        job: the job config.
+        samples: objects with ``.mesh`` and ``.skeleton`` (the target rig).
+        resume: continue after the last phase ``job.out/checkpoint.pt`` finished (its rollouts are kept).
+
+    Returns:
+        ``{"out", "log"}``: one log row per phase (examples, first and last losses, seconds).
+    """
+    from ..hub import save_pretrained
+
+    seed_everything_for_job(job.seed)
+    out = Path(job.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    gen, visual = build(job)
+    pool = prompted(samples, gen, visual, job.seed, job.partial_share)
+    if not pool:
+        raise RigError("No training sample has a drawing that can be read.")
+    ckpt = out / "checkpoint.pt"
+    state = torch.load(ckpt, weights_only=False) if resume and ckpt.exists() else {"phase": 0, "log": []}
+    if state["phase"]:
+        gen.pointer.load_state_dict(state["pointer"])
+    examples = [teacher_example(p, gen) for p in tqdm(pool, desc="teacher forcing", leave=False)]
+    examples += state.get("rollouts", [])
+    for phase in range(state["phase"], job.rounds + 1):
+        if phase:  # DAgger: roll the current pointer out, label with the expert, aggregate
+            first = (phase - 1) * job.rollouts
+            chosen = [pool[(first + k) % len(pool)] for k in range(min(job.rollouts, len(pool)))]
+            new = [rollout_example(p, gen, job.expert_sigma) for p in tqdm(chosen, desc=f"rollouts {phase}")]
+            state.setdefault("rollouts", []).extend(e for e in new if e is not None)
+            examples += [e for e in new if e is not None]
+        losses = fit_pointer(gen, examples, steps=job.steps, batch_size=job.batch_size, lr=job.lr,
+                             seed=job.seed + phase)  # fmt: skip
+        state["log"].append({"phase": phase, "examples": len(examples), "loss_first": losses[0],
+                             "loss_last": float(np.mean(losses[-20:])), "s": time.perf_counter() - t0})  # fmt: skip
+        state.update(phase=phase + 1, pointer=gen.pointer.state_dict())
+        torch.save(state, ckpt)
+        print(state["log"][-1], flush=True)
+    card = {
+        "summary": f"stage 1 generator from {job.generator} (frozen) + a learned sketch pointer trained "
+        f"{job.steps} steps by teacher forcing and {job.rounds} DAgger rounds of {job.rollouts} rollouts "
+        f"on {len(pool)} prompted samples of {job.data}",
+        "job": "SkeletonPointerJob", "data": f"{job.data} (split {job.split}, {len(pool)} samples)",
+        "log": state["log"], "wall_time_s": round(time.perf_counter() - t0, 1),
+    }  # fmt: skip
+    save_pretrained(gen, gen.config, out, card=card)
+    return {"out": str(out), "log": state["log"]}
+
+
+def run(job: SkeletonPointerJob, *, resume: bool = False) -> dict:
+    """The ``skeleton-pointer`` job: read ``job.data`` and train (see `train_pointer`)."""
+    return train_pointer(job, load_synth(job.data, job.split, job.max_samples), resume=resume)
