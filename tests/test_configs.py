@@ -43,6 +43,7 @@ SHIPPED = {  # the recipe each job's defaults must equal
     "skeleton-adapters": "skeleton-generator",
     "skinning-backbone": "skinning-backbone",
     "skinning-adapters": "skinning-predictor",
+    "skeleton-pointer": "skeleton-pointer",
 }
 
 

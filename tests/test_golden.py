@@ -2,9 +2,9 @@
 
 `tests/golden/pipeline.npz` was written by `tools/golden.py`: auto rig, guided / free / sampled / lifted
 skeletons and plain / painted weights on three example meshes, first at commit 36fe70f (before the refactor),
-then again each time shipped weights changed on purpose: the geometric-prior skinning predictor (issue 19) and the
-stage-1 adapters trained on fresh characters (issue 18). Re-record (``python tools/golden.py
-tests/golden/pipeline.npz``) only then.
+then again each time shipped weights changed on purpose: the geometric-prior skinning predictor (issue 19), the
+stage-1 adapters trained on fresh characters and the sketch pointer over them (issue 18). Re-record
+(``python tools/golden.py tests/golden/pipeline.npz``) only then.
 Skeletons must match exactly (joint positions are dequantized token bins, so any changed token shows);
 weights within float rounding (1e-5: the same ops may group differently across thread counts).
 """

@@ -139,7 +139,8 @@ class Rigger:
             seed: decoding seed (used when ``temperature > 0``) — same inputs and seed, same skeleton.
             temperature: 0 decodes greedily; > 0 samples with ``top_k`` / ``top_p``.
             max_joints: stop after this many joints (None: the pipeline config's).
-            method: ``"model"`` (the learned stage 1) or ``"lift"`` (lift the drawn joints into the mesh
+            method: ``"model"`` (the learned stage 1; a generator with a sketch pointer also reads the drawn joints,
+                lifted, through it: `viprig.models.sketch_pointer`) or ``"lift"`` (lift the drawn joints into the mesh
                 geometrically, `viprig.sketch`; needs a prompt, ignores the decoding options).
             guidance: with a prompt, hold the learned model to the drawn joints and bones
                 (`viprig.models.sketch_guidance`); None takes the pipeline config's setting (on when shipped).

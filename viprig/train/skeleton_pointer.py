@@ -39,7 +39,10 @@ from .skeleton import point_features
 
 @dataclass
 class SkeletonPointerJob:
-    """``python -m viprig.train skeleton-pointer``.
+    """``python -m viprig.train skeleton-pointer``; the defaults train the shipped pointer (its recipe file).
+
+    More rounds, a looser expert along the view ray and 30 % partial drawings (a measured second leg) raised
+    free-decoding prompt-following on validation characters but made the pointer over-generate (docs/RESULTS.md).
 
     Attributes:
         generator: folder of the trained generator the pointer rides on (frozen).
@@ -54,7 +57,9 @@ class SkeletonPointerJob:
         lr: Adam learning rate.
         rounds: DAgger rounds after teacher forcing.
         rollouts: samples decoded per round (the first ones, cycling through the pool round by round).
-        expert_sigma: spread of the expert's ground-truth guide, in bins.
+        expert_sigma: spread of the expert's ground-truth guide across the view, in bins.
+        expert_sigma_depth: its spread along the view ray: the pointer only has the lift's depth, and an expert
+            that cannot claim a joint a few bins deep asks for it again and teaches the pointer never to stop.
         partial_share: share of the samples whose prompt is drawn from part of the rig (the drop modes of
             `viprig.bench.partial`, cycling), the target staying the whole rig: completion is learned there.
         seed: seeds data order and prompts.
@@ -70,9 +75,10 @@ class SkeletonPointerJob:
     steps: int = 400
     batch_size: int = 8
     lr: float = 3e-3
-    rounds: int = 2
+    rounds: int = 1
     rollouts: int = 150
     expert_sigma: float = 0.7
+    expert_sigma_depth: float = 0.7
     partial_share: float = 0.0
     seed: int = 0
 
@@ -165,14 +171,14 @@ def teacher_example(p: _Prompted, gen: SkeletonGenerator) -> _Example:
 
 
 @torch.no_grad()
-def rollout_example(p: _Prompted, gen: SkeletonGenerator, sigma: float) -> _Example | None:
+def rollout_example(p: _Prompted, gen: SkeletonGenerator, sigma: float, sigma_depth: float) -> _Example | None:
     """The pointer decodes freely; each visited state is labelled by the ground-truth expert (module docstring)."""
     from ..prompts.positions import view_positions
     from ..sketch import view_rays
 
     sk = p.sample.skeleton
     edges = np.array([(j, int(q)) for j, q in enumerate(sk.parents) if q >= 0], np.int64).reshape(-1, 2)
-    expert = SketchGuide(sk.joints, edges, view_rays(p.view, sk.joints), sigma_uv=sigma, sigma_depth=sigma)
+    expert = SketchGuide(sk.joints, edges, view_rays(p.view, sk.joints), sigma_uv=sigma, sigma_depth=sigma_depth)
     grammar, state = GrammarState(), p.make_state()
     expert.step(gen.config.backbone.bos_id)
     grammar.step(gen.config.backbone.bos_id)
@@ -272,7 +278,8 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
         if phase:  # DAgger: roll the current pointer out, label with the expert, aggregate
             first = (phase - 1) * job.rollouts
             chosen = [pool[(first + k) % len(pool)] for k in range(min(job.rollouts, len(pool)))]
-            new = [rollout_example(p, gen, job.expert_sigma) for p in tqdm(chosen, desc=f"rollouts {phase}")]
+            new = [rollout_example(p, gen, job.expert_sigma, job.expert_sigma_depth)
+                   for p in tqdm(chosen, desc=f"rollouts {phase}")]  # fmt: skip
             state.setdefault("rollouts", []).extend(e for e in new if e is not None)
             examples += [e for e in new if e is not None]
         losses = fit_pointer(gen, examples, steps=job.steps, batch_size=job.batch_size, lr=job.lr,
