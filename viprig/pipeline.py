@@ -170,17 +170,17 @@ class Rigger:
             greedy=temperature <= 0, temperature=max(float(temperature), 1e-6), top_k=int(top_k), top_p=float(top_p),
             seed=int(seed), max_joints=c.max_joints if max_joints is None else max_joints,
         )  # fmt: skip
-        guide = None
-        if sketch is not None and (c.sketch_guidance if guidance is None else guidance):
-            from .sketch import sketch_guide
+        guide = pointer = None
+        guided = sketch is not None and (c.sketch_guidance if guidance is None else guidance)
+        if guided or (sketch is not None and model.pointer is not None):
+            from .models.sketch_guidance import SketchGuide
+            from .models.sketch_pointer import PointerState
+            from .sketch import lifted_drawing
 
+            drawing = lifted_drawing(mesh, sketch, buffers=buffers)  # lifted once for the guide and the pointer
             opts = {"sigma_uv": c.guide_sigma_uv, "sigma_depth": c.guide_sigma_depth, "eps": c.guide_eps}
-            guide = sketch_guide(mesh, sketch, buffers=buffers, **opts)
-        pointer = None
-        if sketch is not None and model.pointer is not None:
-            from .sketch import sketch_pointer_state
-
-            pointer = sketch_pointer_state(mesh, sketch, buffers=buffers)
+            guide = SketchGuide(*drawing, **opts) if guided else None
+            pointer = PointerState(*drawing) if model.pointer is not None else None
         progress(0.2, "encoding the shape")
         with torch.inference_mode():
             latents = _shape_latents(model.backbone, mesh)

@@ -18,7 +18,6 @@ from scipy.sparse.csgraph import minimum_spanning_tree
 
 from .errors import RigError
 from .models.sketch_guidance import SketchGuide
-from .models.sketch_pointer import PointerState
 from .prompts.drawing import _as_array  # the drawing readers' validation: any image form, RigError otherwise
 from .prompts.parsed import SkeletonSketch
 from .prompts.skeletal import BONE_COLOR, JOINT_COLOR
@@ -206,37 +205,36 @@ def sketch_skeleton(
     return lift_sketch(mesh, sketch.view, sketch.joints, sketch.bones, buffers=buffers)
 
 
+def lifted_drawing(
+    mesh: trimesh.Trimesh, sketch, view: View | None = None, *, buffers: RenderBuffers | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The drawn joints lifted into the mesh, with what decoding reads of them: the input of a `SketchGuide`
+    (``SketchGuide(*drawing, **options)``) and of a generator's learned pointer (``PointerState(*drawing)``).
+
+    Args:
+        mesh, sketch, view, buffers: as for `sketch_skeleton`, which lifts the joints.
+
+    Returns:
+        ``(joints (N, 3) in drawing order, bones (N - 1, 2), view rays (N, 3) through the joints)``.
+    """
+    sketch = _as_sketch(sketch, view)
+    joints = np.asarray(sketch_skeleton(mesh, sketch, buffers=buffers).joints, np.float64)
+    return joints, sketch.bones, view_rays(sketch.view, joints)
+
+
 def sketch_guide(
     mesh: trimesh.Trimesh, sketch, view: View | None = None, *, buffers: RenderBuffers | None = None, **options
 ) -> SketchGuide:
     """The drawn joints, lifted into the mesh, as a `SketchGuide` for sketch-guided decoding.
 
     Args:
-        mesh, sketch, view, buffers: as for `sketch_skeleton`, which lifts the joints.
+        mesh, sketch, view, buffers: as for `lifted_drawing`.
         **options: `SketchGuide` keywords (``sigma_uv``, ``sigma_depth``, ``eps``, …).
 
     Returns:
         A fresh guide for one decoding run.
     """
-    sketch = _as_sketch(sketch, view)
-    joints = np.asarray(sketch_skeleton(mesh, sketch, buffers=buffers).joints, np.float64)  # in drawing order
-    return SketchGuide(joints, sketch.bones, view_rays(sketch.view, joints), **options)
-
-
-def sketch_pointer_state(
-    mesh: trimesh.Trimesh, sketch, view: View | None = None, *, buffers: RenderBuffers | None = None
-) -> PointerState:
-    """The drawn joints, lifted into the mesh, as a fresh `PointerState` for a generator's learned pointer.
-
-    Args:
-        mesh, sketch, view, buffers: as for `sketch_skeleton`, which lifts the joints.
-
-    Returns:
-        A fresh state for one decoding run (or one teacher-forced sequence).
-    """
-    sketch = _as_sketch(sketch, view)
-    joints = np.asarray(sketch_skeleton(mesh, sketch, buffers=buffers).joints, np.float64)  # in drawing order
-    return PointerState(joints, sketch.bones, view_rays(sketch.view, joints))
+    return SketchGuide(*lifted_drawing(mesh, sketch, view, buffers=buffers), **options)
 
 
 def _as_sketch(sketch, view: View | None) -> SkeletonSketch:

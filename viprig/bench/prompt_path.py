@@ -74,10 +74,11 @@ def _pointer_inputs(gen, mesh, image, view, buffers, tokens: list[int]) -> dict[
     """
     if gen.pointer is None:
         return None
-    from ..models.sketch_pointer import collate, sequence_inputs
-    from ..sketch import sketch_pointer_state
+    from ..models.sketch_pointer import PointerState, collate, sequence_inputs
+    from ..sketch import lifted_drawing
 
-    return collate([sequence_inputs(sketch_pointer_state(mesh, image, view, buffers=buffers), tokens)], len(tokens) - 1)
+    state = PointerState(*lifted_drawing(mesh, image, view, buffers=buffers))
+    return collate([sequence_inputs(state, tokens)], len(tokens) - 1)
 
 
 def evaluate(riggers: dict, cases: list[Case], desc: str) -> dict[str, dict]:

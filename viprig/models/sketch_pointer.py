@@ -54,6 +54,11 @@ class PointerInputs:
     mu: np.ndarray
     ray: np.ndarray
 
+    @classmethod
+    def stack(cls, rows: list[tuple]) -> PointerInputs:
+        """One sequence from `PointerState.inputs` rows, in step order."""
+        return cls(*(np.stack([r[i] for r in rows]) for i in range(6)))
+
 
 class PointerState:
     """Where decoding stands relative to the drawing; consumes tokens in the grammar's order, BOS first.
@@ -179,7 +184,7 @@ def sequence_inputs(state: PointerState, tokens: list[int]) -> PointerInputs:
     for tok in tokens[:-1]:
         state.step(tok)
         rows.append(state.inputs())
-    return PointerInputs(*(np.stack([r[i] for r in rows]) for i in range(6)))
+    return PointerInputs.stack(rows)
 
 
 def collate(batch: list[PointerInputs], T: int) -> dict[str, torch.Tensor]:

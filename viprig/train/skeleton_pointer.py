@@ -1,7 +1,7 @@
 """Stage-1 pointer training (``skeleton-pointer``): a frozen generator, a trainable `SketchPointer` (issue 18).
 
 Two kinds of example, each a character's target rig with its skeletal prompt drawn, parsed and lifted as the
-app does (`viprig.sketch.sketch_pointer_state`):
+app does (`viprig.sketch.lifted_drawing`):
 
 - **teacher forcing**: the target rig's tokens, the generator's logits on them and the pointer's inputs;
 - **DAgger rollouts** (``rounds``): the current pointer decodes freely (no guide) and every state it visits is
@@ -16,8 +16,9 @@ Checkpoints after every phase; ``--resume`` continues from the last finished one
 
 from __future__ import annotations
 
+import copy
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
@@ -30,7 +31,7 @@ from ..models.decode_options import DecodeOptions
 from ..models.skeleton_backbone import next_token_loss
 from ..models.skeleton_generator import SkeletonGenerator
 from ..models.sketch_guidance import SketchGuide
-from ..models.sketch_pointer import PointerInputs, collate
+from ..models.sketch_pointer import PointerInputs, PointerState, collate
 from ..tokenizer import PAD, GrammarState, SkeletonTokenizer
 from .common import default_view, image_tensor, load_synth, sample_seed
 from .loop import seed_everything_for_job
@@ -99,8 +100,11 @@ class _Prompted:
     latents: torch.Tensor  # (1, L, Ds)
     prompt: torch.Tensor  # (1, M, C)
     pixels: torch.Tensor  # (1, 3, H, W)
-    make_state: object  # () -> fresh PointerState
-    extra: dict = field(default_factory=dict)
+    state: PointerState  # never stepped: `fresh` copies it
+
+    def fresh(self) -> PointerState:
+        """A new state for one sequence of this drawing (the lift is done once, in `prompted`)."""
+        return copy.deepcopy(self.state)
 
 
 def build(job: SkeletonPointerJob) -> tuple[SkeletonGenerator, torch.nn.Module]:
@@ -129,7 +133,7 @@ def prompted(samples: list, gen: SkeletonGenerator, visual, seed: int, partial_s
     from ..bench.partial import MODES, drawn_joints, drawn_part  # the drop modes are plain skeleton operations
     from ..prompts import skeleton_prompt
     from ..render import render_buffers
-    from ..sketch import _as_sketch, sketch_pointer_state
+    from ..sketch import _as_sketch, lifted_drawing
 
     points = point_features(samples, gen.config.backbone.shape.num_points, seed)
     out = []
@@ -144,16 +148,13 @@ def prompted(samples: list, gen: SkeletonGenerator, visual, seed: int, partial_s
         img = skeleton_prompt(s.mesh, drawn, view, sample_seed(seed, i), buffers=buffers)
         try:
             sketch = _as_sketch(img, view)
-            sketch_pointer_state(s.mesh, sketch, buffers=buffers)
+            state = PointerState(*lifted_drawing(s.mesh, sketch, buffers=buffers))
         except RigError:
             continue
         pixels = image_tensor(sketch.image)[None]
         out.append(
-            _Prompted(
-                s, view, gen.backbone.encode_shape(points[i : i + 1]), visual.encode(pixels), pixels,
-                partial(sketch_pointer_state, s.mesh, sketch, buffers=buffers),
-            )
-        )  # fmt: skip
+            _Prompted(s, view, gen.backbone.encode_shape(points[i : i + 1]), visual.encode(pixels), pixels, state)
+        )
     return out
 
 
@@ -167,7 +168,7 @@ def teacher_example(p: _Prompted, gen: SkeletonGenerator) -> _Example:
     t = torch.tensor(tokens)[None]
     anchors = torch.from_numpy(anchor_positions(p.view, tokens))[None, :-1] if gen.config.spatial else None
     logits = gen.forward(p.latents, t[:, :-1], p.prompt, anchors, p.pixels)[0]
-    return _Example(torch.log_softmax(logits, -1).half(), t[0, 1:], sequence_inputs(p.make_state(), tokens))
+    return _Example(torch.log_softmax(logits, -1).half(), t[0, 1:], sequence_inputs(p.fresh(), tokens))
 
 
 @torch.no_grad()
@@ -179,7 +180,7 @@ def rollout_example(p: _Prompted, gen: SkeletonGenerator, sigma: float, sigma_de
     sk = p.sample.skeleton
     edges = np.array([(j, int(q)) for j, q in enumerate(sk.parents) if q >= 0], np.int64).reshape(-1, 2)
     expert = SketchGuide(sk.joints, edges, view_rays(p.view, sk.joints), sigma_uv=sigma, sigma_depth=sigma_depth)
-    grammar, state = GrammarState(), p.make_state()
+    grammar, state = GrammarState(), p.fresh()  # the decoder steps the state; the observer reads it first
     expert.step(gen.config.backbone.bos_id)
     grammar.step(gen.config.backbone.bos_id)
     rows, logps, targets = [], [], []
@@ -190,22 +191,20 @@ def rollout_example(p: _Prompted, gen: SkeletonGenerator, sigma: float, sigma_de
         logps.append(torch.log_softmax(net, -1).half())
         targets.append(int(best))
         rows.append(state.inputs())
-        for x in (expert, grammar, state):
-            x.step(tok)
+        expert.step(tok)
+        grammar.step(tok)
 
-    state.step(gen.config.backbone.bos_id)
     opts = DecodeOptions(max_joints=min(2 * sk.num_joints + 4, 128))
     try:
         gen.generate_tokens(
             p.latents, p.prompt, opts, project=partial(view_positions, p.view), prompt_image=p.pixels,
-            pointer=p.make_state(), observe=observe,
+            pointer=state, observe=observe,
         )  # fmt: skip
     except RigError:
         pass  # a rollout that cannot close the tree still labels the states it visited
     if not rows:
         return None
-    inputs = PointerInputs(*(np.stack([r[i] for r in rows]) for i in range(6)))
-    return _Example(torch.stack(logps), torch.tensor(targets), inputs)
+    return _Example(torch.stack(logps), torch.tensor(targets), PointerInputs.stack(rows))
 
 
 class PointerLoss(torch.nn.Module):
