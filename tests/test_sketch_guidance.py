@@ -58,6 +58,18 @@ def test_conditioning_moves_depth_along_the_view_ray():
     assert int(np.argmax(g.log_potential()[:NUM_BINS])) == round(expect)
 
 
+def test_a_claim_can_be_measured_across_the_view_alone():
+    """A joint placed 10 bins deeper than drawn claims the drawn joint only when the claim ignores depth."""
+    p = dequantize(np.array([[40, 200, 100]]))
+    for claim_depth, claimed in ((None, False), (64.0, True)):
+        g = _guide(p, np.zeros((0, 2), int), sigma_uv=0.7, sigma_depth=0.7, claim_sigma_depth=claim_depth)
+        g.step(BOS)
+        for b in (40, 200, 110):  # the front view's ray is the z axis
+            g.log_potential()
+            g.step(b)
+        assert bool(g.claimed[0]) is claimed, claim_depth
+
+
 def _tree() -> Skeleton:
     j = [[0, -0.5, 0], [0, 0, 0], [0, 0.4, 0], [-0.5, 0.4, 0], [-0.8, 0.4, 0.1], [0.5, 0.4, 0], [0, 0.7, 0.05]]
     return Skeleton(dequantize(np.rint(to_bin_space(np.array(j)))), [-1, 0, 1, 2, 3, 2, 2])

@@ -343,7 +343,8 @@ def test_pointer_job_trains_only_the_pointer_with_dagger_rounds_and_resumes(tmp_
     samples = fake_samples(3)
     _adapters(base, samples, prompt_fn=fake_prompts)
     job = SkeletonPointerJob(generator=str(tmp_path / "gen"), visual=str(vis), out=str(tmp_path / "ptr"), hidden=4,
-                             steps=3, batch_size=2, rounds=1, rollouts=2, partial_share=0.5)  # fmt: skip
+                             steps=3, batch_size=2, rounds=1, rollouts=2, partial_share=0.5,
+                             rollout_share=0.5)  # fmt: skip
     summary = train_pointer(job, samples)
     assert [r["phase"] for r in summary["log"]] == [0, 1]
     assert summary["log"][1]["examples"] > summary["log"][0]["examples"]  # the rollouts were aggregated

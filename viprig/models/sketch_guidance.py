@@ -51,6 +51,8 @@ class SketchGuide:
         eps: mass left to everything the sketch does not ask for.
         stray: weight of the candidates after a joint that claimed none.
         claim_chi2: largest squared Mahalanobis distance at which a joint claims a candidate.
+        claim_sigma_depth: the depth spread that distance is measured with (None: ``sigma_depth``); a large one
+            claims by the distance across the view alone.
     """
 
     def __init__(
@@ -64,6 +66,7 @@ class SketchGuide:
         eps: float = 1e-5,
         stray: float = 0.1,
         claim_chi2: float = 36.0,
+        claim_sigma_depth: float | None = None,
     ) -> None:
         pts = np.asarray(points, np.float64).reshape(-1, 3)
         d = np.asarray(directions, np.float64).reshape(-1, 3)
@@ -76,6 +79,8 @@ class SketchGuide:
         self.mu0 = to_bin_space(pts)  # (N, 3)
         outer = d[:, :, None] * d[:, None, :]  # (N, 3, 3)
         self.cov0 = sigma_uv**2 * np.eye(3) + (sigma_depth**2 - sigma_uv**2) * outer
+        claim_depth = sigma_depth if claim_sigma_depth is None else claim_sigma_depth
+        self.claim_cov = sigma_uv**2 * np.eye(3) + (claim_depth**2 - sigma_uv**2) * outer
         self.adj: list[set[int]] = [set() for _ in range(N)]
         for a, b in np.asarray(edges, np.int64).reshape(-1, 2):
             if not (0 <= a < N and 0 <= b < N):
@@ -154,7 +159,7 @@ class SketchGuide:
             best = int(np.argmax(self.logw))
             k = int(self.ids[best])
             diff = bins - self.mu0[k]
-            if float(diff @ np.linalg.solve(self.cov0[k], diff)) <= self.claim_chi2:
+            if float(diff @ np.linalg.solve(self.claim_cov[k], diff)) <= self.claim_chi2:
                 owner = k
                 self.claimed[k] = True
         self.joints.append(bins)

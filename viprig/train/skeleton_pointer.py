@@ -63,6 +63,13 @@ class SkeletonPointerJob:
             that cannot claim a joint a few bins deep asks for it again and teaches the pointer never to stop.
         partial_share: share of the samples whose prompt is drawn from part of the rig (the drop modes of
             `viprig.bench.partial`, cycling), the target staying the whole rig: completion is learned there.
+        rollout_share: share of each batch drawn from the DAgger rollouts once there are some (0: uniform over
+            all examples, as shipped; 0.5 made a third round over-generate, docs/RESULTS.md).
+        expert_claim_bins: how far (in bins, across the view) a decoded joint may land from a true joint and still
+            claim it for the expert (4.2: the guide's 6 σ, as shipped); a joint placed a little off that claims
+            nothing is asked for again.
+        expert_claim_depth: the depth spread (bins) that test uses (None: ``expert_sigma_depth``); a large one
+            claims by the distance across the view alone, which is all the pointer can see.
         seed: seeds data order and prompts.
     """
 
@@ -81,6 +88,9 @@ class SkeletonPointerJob:
     expert_sigma: float = 0.7
     expert_sigma_depth: float = 0.7
     partial_share: float = 0.0
+    rollout_share: float = 0.0
+    expert_claim_bins: float = 4.2
+    expert_claim_depth: float | None = None
     seed: int = 0
 
 
@@ -172,14 +182,16 @@ def teacher_example(p: _Prompted, gen: SkeletonGenerator) -> _Example:
 
 
 @torch.no_grad()
-def rollout_example(p: _Prompted, gen: SkeletonGenerator, sigma: float, sigma_depth: float) -> _Example | None:
+def rollout_example(p: _Prompted, gen: SkeletonGenerator, sigma: float, sigma_depth: float, claim_bins: float = 4.2,
+                    claim_depth: float | None = None) -> _Example | None:  # fmt: skip
     """The pointer decodes freely; each visited state is labelled by the ground-truth expert (module docstring)."""
     from ..prompts.positions import view_positions
     from ..sketch import view_rays
 
     sk = p.sample.skeleton
     edges = np.array([(j, int(q)) for j, q in enumerate(sk.parents) if q >= 0], np.int64).reshape(-1, 2)
-    expert = SketchGuide(sk.joints, edges, view_rays(p.view, sk.joints), sigma_uv=sigma, sigma_depth=sigma_depth)
+    expert = SketchGuide(sk.joints, edges, view_rays(p.view, sk.joints), sigma_uv=sigma, sigma_depth=sigma_depth,
+                         claim_chi2=(claim_bins / sigma) ** 2, claim_sigma_depth=claim_depth)  # fmt: skip
     grammar, state = GrammarState(), p.fresh()  # the decoder steps the state; the observer reads it first
     expert.step(gen.config.backbone.bos_id)
     grammar.step(gen.config.backbone.bos_id)
@@ -230,14 +242,24 @@ def batch_of(examples: list[_Example]) -> dict[str, torch.Tensor]:
 
 
 def fit_pointer(gen: SkeletonGenerator, examples: list[_Example], *, steps: int, batch_size: int, lr: float,
-                seed: int) -> list[float]:  # fmt: skip
-    """Adam on the pointer alone over ``examples``; returns the loss of every step."""
+                seed: int, first_rollout: int | None = None, rollout_share: float = 0.0) -> list[float]:  # fmt: skip
+    """Adam on the pointer alone over ``examples``; returns the loss of every step.
+
+    ``examples[first_rollout:]`` are rollouts; with a ``rollout_share`` that share of each batch is drawn from them.
+    """
     loss_fn = PointerLoss(gen)
     opt = torch.optim.Adam(gen.pointer_parameters(), lr=lr)
     rng = np.random.default_rng(seed)
+    n = min(batch_size, len(examples))
+    split = first_rollout if first_rollout is not None and 0 < first_rollout < len(examples) else None
+    k = 0 if split is None else min(round(rollout_share * n), len(examples) - split)
     losses = []
     for _ in tqdm(range(steps), desc="pointer", leave=False):
-        idx = rng.choice(len(examples), size=min(batch_size, len(examples)), replace=False)
+        if k:
+            idx = np.concatenate([rng.choice(split, size=min(n - k, split), replace=False),
+                                  split + rng.choice(len(examples) - split, size=k, replace=False)])  # fmt: skip
+        else:
+            idx = rng.choice(len(examples), size=n, replace=False)
         loss = loss_fn(**batch_of([examples[i] for i in idx]))
         opt.zero_grad()
         loss.backward()
@@ -277,12 +299,14 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
         if phase:  # DAgger: roll the current pointer out, label with the expert, aggregate
             first = (phase - 1) * job.rollouts
             chosen = [pool[(first + k) % len(pool)] for k in range(min(job.rollouts, len(pool)))]
-            new = [rollout_example(p, gen, job.expert_sigma, job.expert_sigma_depth)
+            expert = (job.expert_sigma, job.expert_sigma_depth, job.expert_claim_bins, job.expert_claim_depth)
+            new = [rollout_example(p, gen, *expert)
                    for p in tqdm(chosen, desc=f"rollouts {phase}")]  # fmt: skip
             state.setdefault("rollouts", []).extend(e for e in new if e is not None)
             examples += [e for e in new if e is not None]
+        mix = {"first_rollout": len(pool), "rollout_share": job.rollout_share}
         losses = fit_pointer(gen, examples, steps=job.steps, batch_size=job.batch_size, lr=job.lr,
-                             seed=job.seed + phase)  # fmt: skip
+                             seed=job.seed + phase, **mix)  # fmt: skip
         state["log"].append({"phase": phase, "examples": len(examples), "loss_first": losses[0],
                              "loss_last": float(np.mean(losses[-20:])), "s": time.perf_counter() - t0})  # fmt: skip
         state.update(phase=phase + 1, pointer=gen.pointer.state_dict())
