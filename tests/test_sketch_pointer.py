@@ -18,7 +18,7 @@ from viprig.models.sketch_pointer import (
     collate,
     sequence_inputs,
 )
-from viprig.tokenizer import BOS, BRANCH, EOS, VOCAB_SIZE, SkeletonTokenizer
+from viprig.tokenizer import BOS, BRANCH, EOS, SkeletonTokenizer
 
 torch.set_num_threads(1)
 FRONT = np.array([0.0, 0.0, -1.0])
@@ -30,11 +30,11 @@ def _state(sk) -> PointerState:
 
 
 def _open(pointer: SketchPointer, seed: int = 0) -> SketchPointer:
-    """Non-zero gates, sureness and boundary heads, as after training."""
+    """Non-zero gates and boundary head, as after training."""
     g = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         pointer.gate.fill_(0.7)
-        for p in [*pointer.boundary[2].parameters(), *pointer.sureness[2].parameters()]:
+        for p in pointer.boundary[2].parameters():
             p.copy_(torch.randn(p.shape, generator=g) * 0.3)
     return pointer
 
@@ -136,19 +136,3 @@ def test_a_trained_pointer_copies_the_drawing_into_free_decoding():
     after = gen.generate(lat, None, DecodeOptions(max_joints=12), pointer=_state(sk))
     assert skeleton_cd(after, sk)["j2j"] < 1.0 < skeleton_cd(before, sk)["j2j"]
     assert after.num_joints == sk.num_joints and tokens[0] == BOS
-
-
-def test_a_joints_later_bins_follow_the_candidate_its_first_bin_chose():
-    """Two drawn joints, far apart on x and y: once x is out at one of them, the pointer's y mass sits at that one's y,
-    whatever the (random) scorer says: the mixture is conditioned on the joint's bins already out."""
-    pointer = _open(SketchPointer(hidden=8), seed=1)
-    pts = np.array([[-0.9, 0.7, 0.0], [0.7, -0.9, 0.0]])  # bins (12.8, 217.6, 128) and (217.6, 12.8, 128)
-    for first in (0, 1):
-        state = PointerState(pts, np.array([[0, 1]]), np.tile(FRONT, (2, 1)))
-        state.step(BOS)
-        x_bin = int(np.rint(state.mu[first, 0]))
-        state.step(x_bin)
-        assert state.inputs()[0] == PHASE_JOINT
-        bias = pointer.step_bias(torch.zeros(VOCAB_SIZE), state)
-        y_here, y_there = (int(np.rint(state.mu[k, 1])) for k in (first, 1 - first))
-        assert bias[y_here] > bias[y_there] + 5.0

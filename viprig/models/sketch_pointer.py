@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from ..tokenizer import BOS, BRANCH, EOS, NUM_BINS
@@ -31,7 +30,6 @@ from ..tokenizer import BOS, BRANCH, EOS, NUM_BINS
 NUM_FEATURES = 8  # per candidate, from `PointerState` (the generator's log-probability is added in torch)
 NUM_GLOBALS = 7
 PHASE_NONE, PHASE_BOUNDARY, PHASE_JOINT, PHASE_PARENT = 0, 1, 2, 3
-_SOFTPLUS_1 = float(np.log(np.expm1(1.0)))  # softplus of it is 1
 
 
 @dataclass
@@ -47,9 +45,6 @@ class PointerInputs:
         idx: (T, N) each candidate's nearest bin on the axis emitted next.
         mu: (T, N) each candidate's continuous bin on that axis.
         ray: (T, N) |view ray component| on that axis (1: the axis is depth for that candidate).
-        cond: (T, N, 2, 2) for the first two axes: (emitted bin − candidate's bin, |view ray component|) once
-            that axis of the current joint (or BRANCH parent) is out, else 0.
-        cond_on: (T, 2) 1 where that axis is out.
     """
 
     phase: np.ndarray
@@ -58,13 +53,11 @@ class PointerInputs:
     idx: np.ndarray
     mu: np.ndarray
     ray: np.ndarray
-    cond: np.ndarray
-    cond_on: np.ndarray
 
     @classmethod
     def stack(cls, rows: list[tuple]) -> PointerInputs:
         """One sequence from `PointerState.inputs` rows, in step order."""
-        return cls(*(np.stack([r[i] for r in rows]) for i in range(len(rows[0]))))
+        return cls(*(np.stack([r[i] for r in rows]) for i in range(6)))
 
 
 class PointerState:
@@ -132,39 +125,27 @@ class PointerState:
         self.cover = np.maximum(self.cover, cover)
         self.cover_3d = np.maximum(self.cover_3d, np.exp(-0.5 * (np.linalg.norm(diff, axis=1) / 8.0) ** 2))
 
-    def _conditioning(self, at: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``cond`` (N, 2, 2) and ``cond_on`` (2,) of `PointerInputs` for candidates standing at ``at`` (N, 3)."""
-        cond, on = np.zeros((len(at), 2, 2)), np.zeros(2)
-        for e, b in enumerate(self.unit[:2]):
-            cond[:, e, 0], cond[:, e, 1], on[e] = b - at[:, e], np.abs(rays[:, e]), 1.0
-        return cond, on
-
-    def inputs(self) -> tuple:
-        """The pointer's inputs for the next token, one step of each `PointerInputs` field in its order:
-        ``(phase, feats (N, F), glob (G,), idx (N,), mu (N,), ray (N,), cond (N, 2, 2), cond_on (2,))``."""
+    def inputs(self) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The pointer's inputs for the next token: ``(phase, feats (N, F), glob (G,), idx, mu, ray)``."""
         N = self.num_candidates
         phase = {"boundary": PHASE_BOUNDARY, "joint": PHASE_JOINT, "parent": PHASE_PARENT}.get(self.mode, PHASE_NONE)
         axis = len(self.unit) if phase in (PHASE_JOINT, PHASE_PARENT) else 0
         feats, glob = np.zeros((N, NUM_FEATURES)), np.zeros(NUM_GLOBALS)
-        cond, cond_on = np.zeros((N, 2, 2)), np.zeros(2)
         if phase == PHASE_PARENT and N:  # a parent is a decoded joint: each candidate at the one covering it
             at = np.array(self.joints)[self.owner]  # (N, 3)
             mu, ray = at[:, axis], np.zeros(N)
             idx = np.clip(np.rint(mu), 0, NUM_BINS - 1).astype(np.int64)
-            cond, cond_on = self._conditioning(at, np.zeros((N, 3)))
             open_ = np.array([float(any(self.cover[j] < 0.5 for j in self.adj[k])) for k in range(N)])
             feats[:, 0], feats[:, 2], feats[:, 6], feats[:, 7] = self.cover, open_, self.tip, self.cover_3d
             if self.unit:
                 feats[:, 4] = np.linalg.norm(at[:, : len(self.unit)] - np.array(self.unit, np.float64), axis=1) / 8.0
             glob[:] = [1.0, axis / 3.0, float((self.cover < 0.5).mean()), 1.0 - float(self.cover.min()), 0.0,
                        min(len(self.joints) / N, 2.0), 1.0]  # fmt: skip
-            return phase, feats, glob, idx, mu, ray, cond, cond_on
+            return phase, feats, glob, idx, mu, ray
         mu, ray = self.mu[:, axis], np.abs(self.rays[:, axis])
         idx = np.clip(np.rint(mu), 0, NUM_BINS - 1).astype(np.int64)
         if phase == PHASE_NONE or N == 0:
-            return phase, feats, glob, idx, mu, ray, cond, cond_on
-        if phase == PHASE_JOINT:
-            cond, cond_on = self._conditioning(self.mu, self.rays)
+            return phase, feats, glob, idx, mu, ray
         has_anchor = self.anchor is not None
         nearest = np.zeros(N)
         if has_anchor:
@@ -186,7 +167,7 @@ class PointerState:
         open_near = float(any(self.cover[j] < 0.5 for k in np.flatnonzero(nearest) for j in self.adj[k]))
         glob[:] = [float(has_anchor), axis / 3.0, float((self.cover < 0.5).mean()), 1.0 - float(self.cover.min()),
                    open_near, min(len(self.joints) / N, 2.0), 0.0]  # fmt: skip
-        return phase, feats, glob, idx, mu, ray, cond, cond_on
+        return phase, feats, glob, idx, mu, ray
 
 
 def sequence_inputs(state: PointerState, tokens: list[int]) -> PointerInputs:
@@ -213,15 +194,13 @@ def collate(batch: list[PointerInputs], T: int) -> dict[str, torch.Tensor]:
         "phase": torch.zeros(B, T, dtype=torch.long), "feats": torch.zeros(B, T, N, NUM_FEATURES),
         "glob": torch.zeros(B, T, NUM_GLOBALS), "idx": torch.zeros(B, T, N, dtype=torch.long),
         "mu": torch.zeros(B, T, N), "ray": torch.zeros(B, T, N), "valid": torch.zeros(B, T, N, dtype=torch.bool),
-        "cond": torch.zeros(B, T, N, 2, 2), "cond_on": torch.zeros(B, T, 2),
     }  # fmt: skip
     for i, x in enumerate(batch):
         t, n = min(len(x.phase), T), x.feats.shape[1]
         out["phase"][i, :t] = torch.from_numpy(x.phase[:t])
         out["glob"][i, :t] = torch.from_numpy(x.glob[:t])
-        out["cond_on"][i, :t] = torch.from_numpy(x.cond_on[:t])
         if n:
-            for key in ("feats", "idx", "mu", "ray", "cond"):
+            for key in ("feats", "idx", "mu", "ray"):
                 out[key][i, :t, :n] = torch.from_numpy(getattr(x, key)[:t])
             out["valid"][i, :t, :n] = True
     return out
@@ -243,11 +222,6 @@ class SketchPointer(nn.Module):
         nn.init.zeros_(self.boundary[2].weight)
         nn.init.zeros_(self.boundary[2].bias)
         self.gate = nn.Parameter(torch.zeros(()))
-        # how far the gate opens at this step, from how sure the pointer is: a scalar gate alone is fitted to
-        # hedge on every step, and free decoding then follows the generator wherever it is confident
-        self.sureness = nn.Sequential(nn.Linear(NUM_GLOBALS + 2, 16), nn.GELU(), nn.Linear(16, 1))
-        nn.init.zeros_(self.sureness[2].weight)
-        nn.init.zeros_(self.sureness[2].bias)
         self.log_sigma = nn.Parameter(torch.tensor([0.0, 1.5]))  # across / along the view ray, in bins
 
     def forward(self, logits: torch.Tensor, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -268,18 +242,11 @@ class SketchPointer(nn.Module):
         glob = inputs["glob"]
         N = valid.shape[-1]
         x = torch.cat([inputs["feats"], lp_cand[..., None] / 10.0, glob[:, :, None].expand(-1, -1, N, -1)], -1)
-        s_uv, s_d = self.log_sigma.clamp(-1.5, 4.0).exp()  # a third of a bin at the sharpest: no 0/0
-        # the mixture conditioned on this joint's bins already out: a candidate's weight times its likelihood, so
-        # the three coordinates of a joint come from one candidate (the drawn joints' siblings do not blend)
-        d, r = inputs["cond"][..., 0], inputs["cond"][..., 1]  # (B, T, N, 2)
-        var_c = s_uv**2 + (s_d**2 - s_uv**2) * r**2
-        on_c = inputs["cond_on"][:, :, None, :]  # (B, T, 1, 2)
-        ll = (on_c * (-0.5 * d**2 / var_c - 0.5 * torch.log(2 * torch.pi * var_c))).sum(-1)  # (B, T, N)
-        ll_none = -np.log(NUM_BINS) * inputs["cond_on"].sum(-1, keepdim=True)  # (B, T, 1): uniform over the bins
-        scores = (self.scorer(x).squeeze(-1) + ll).masked_fill(~valid, float("-inf"))  # (B, T, N)
+        scores = self.scorer(x).squeeze(-1).masked_fill(~valid, float("-inf"))  # (B, T, N)
         lp_best = lp_cand.masked_fill(~valid, -1e4).amax(-1, keepdim=True)  # (B, T, 1)
-        none = self.none(torch.cat([glob, lp_best.clamp(min=-30.0) / 10.0], -1)) + ll_none  # (B, T, 1)
+        none = self.none(torch.cat([glob, lp_best.clamp(min=-30.0) / 10.0], -1))  # (B, T, 1)
         attn = torch.softmax(torch.cat([none, scores], -1), -1)  # (B, T, 1 + N)
+        s_uv, s_d = self.log_sigma.clamp(-1.5, 4.0).exp()  # a third of a bin at the sharpest: no 0/0
         var = s_uv**2 + (s_d**2 - s_uv**2) * inputs["ray"] ** 2  # (B, T, N)
         bins = torch.arange(NUM_BINS, dtype=logits.dtype, device=logits.device)
         pmf = torch.softmax(-0.5 * (bins - inputs["mu"][..., None]) ** 2 / var[..., None], -1)  # (B, T, N, 256)
@@ -287,9 +254,7 @@ class SketchPointer(nn.Module):
         has = valid.any(-1)  # (B, T): a drawing with joints, at a step the pointer has a say
         on = (has & (phase != PHASE_NONE)).to(logits.dtype)[..., None]
         bias = torch.zeros_like(logits)
-        sure = torch.cat([glob, attn[..., :1], attn[..., 1:].amax(-1, keepdim=True)], -1)  # (B, T, G + 2)
-        gate = self.gate * F.softplus(self.sureness(sure) + _SOFTPLUS_1)  # (B, T, 1); = the gate when fresh
-        bias[..., :NUM_BINS] = on * gate * torch.log(mix * NUM_BINS + 1e-6)
+        bias[..., :NUM_BINS] = on * self.gate * torch.log(mix * NUM_BINS + 1e-6)
         special = torch.stack([lp[..., BRANCH], lp[..., EOS], torch.logsumexp(lp[..., :NUM_BINS], -1)], -1)
         be = self.boundary(torch.cat([glob, special.clamp(min=-30.0) / 10.0], -1))  # (B, T, 2)
         at = (has & (phase == PHASE_BOUNDARY)).to(logits.dtype)[..., None]
@@ -300,7 +265,7 @@ class SketchPointer(nn.Module):
     @torch.no_grad()
     def step_bias(self, logits: torch.Tensor, state: PointerState) -> torch.Tensor:
         """The bias for one decoding step: ``logits`` (V,) → (V,), from ``state``'s inputs before the token."""
-        phase, feats, glob, idx, mu, ray, cond, cond_on = state.inputs()
+        phase, feats, glob, idx, mu, ray = state.inputs()
         if phase == PHASE_NONE:
             return torch.zeros_like(logits)
 
@@ -309,6 +274,5 @@ class SketchPointer(nn.Module):
 
         x = {"phase": torch.tensor([[phase]]), "feats": t(feats.astype(np.float32)), "glob": t(glob.astype(np.float32)),
              "mu": t(mu.astype(np.float32)), "ray": t(ray.astype(np.float32)), "idx": t(idx),
-             "valid": torch.ones(1, 1, len(mu), dtype=torch.bool), "cond": t(cond.astype(np.float32)),
-             "cond_on": t(cond_on.astype(np.float32))}  # fmt: skip
+             "valid": torch.ones(1, 1, len(mu), dtype=torch.bool)}  # fmt: skip
         return self.forward(logits[None, None], x)[0, 0]
