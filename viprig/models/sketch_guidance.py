@@ -78,9 +78,12 @@ class SketchGuide:
         N = len(pts)
         self.mu0 = to_bin_space(pts)  # (N, 3)
         outer = d[:, :, None] * d[:, None, :]  # (N, 3, 3)
-        self.cov0 = sigma_uv**2 * np.eye(3) + (sigma_depth**2 - sigma_uv**2) * outer
-        claim_depth = sigma_depth if claim_sigma_depth is None else claim_sigma_depth
-        self.claim_cov = sigma_uv**2 * np.eye(3) + (claim_depth**2 - sigma_uv**2) * outer
+
+        def spread(depth: float) -> np.ndarray:  # (N, 3, 3): sigma_uv across the view, ``depth`` along it
+            return sigma_uv**2 * np.eye(3) + (depth**2 - sigma_uv**2) * outer
+
+        self.cov0 = spread(sigma_depth)
+        self.claim_cov = self.cov0 if claim_sigma_depth is None else spread(claim_sigma_depth)
         self.adj: list[set[int]] = [set() for _ in range(N)]
         for a, b in np.asarray(edges, np.int64).reshape(-1, 2):
             if not (0 <= a < N and 0 <= b < N):

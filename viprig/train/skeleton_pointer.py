@@ -182,16 +182,18 @@ def teacher_example(p: _Prompted, gen: SkeletonGenerator) -> _Example:
 
 
 @torch.no_grad()
-def rollout_example(p: _Prompted, gen: SkeletonGenerator, sigma: float, sigma_depth: float, claim_bins: float = 4.2,
-                    claim_depth: float | None = None) -> _Example | None:  # fmt: skip
-    """The pointer decodes freely; each visited state is labelled by the ground-truth expert (module docstring)."""
+def rollout_example(p: _Prompted, gen: SkeletonGenerator, job: SkeletonPointerJob) -> _Example | None:
+    """The pointer decodes freely; each visited state is labelled by the ground-truth expert (module docstring),
+    whose spreads and claim test are the ``expert_*`` fields of ``job``."""
     from ..prompts.positions import view_positions
     from ..sketch import view_rays
 
     sk = p.sample.skeleton
     edges = np.array([(j, int(q)) for j, q in enumerate(sk.parents) if q >= 0], np.int64).reshape(-1, 2)
-    expert = SketchGuide(sk.joints, edges, view_rays(p.view, sk.joints), sigma_uv=sigma, sigma_depth=sigma_depth,
-                         claim_chi2=(claim_bins / sigma) ** 2, claim_sigma_depth=claim_depth)  # fmt: skip
+    expert = SketchGuide(
+        sk.joints, edges, view_rays(p.view, sk.joints), sigma_uv=job.expert_sigma, sigma_depth=job.expert_sigma_depth,
+        claim_chi2=(job.expert_claim_bins / job.expert_sigma) ** 2, claim_sigma_depth=job.expert_claim_depth,
+    )  # fmt: skip
     grammar, state = GrammarState(), p.fresh()  # the decoder steps the state; the observer reads it first
     expert.step(gen.config.backbone.bos_id)
     grammar.step(gen.config.backbone.bos_id)
@@ -242,7 +244,7 @@ def batch_of(examples: list[_Example]) -> dict[str, torch.Tensor]:
 
 
 def fit_pointer(gen: SkeletonGenerator, examples: list[_Example], *, steps: int, batch_size: int, lr: float,
-                seed: int, first_rollout: int | None = None, rollout_share: float = 0.0) -> list[float]:  # fmt: skip
+                seed: int, first_rollout: int = 0, rollout_share: float = 0.0) -> list[float]:  # fmt: skip
     """Adam on the pointer alone over ``examples``; returns the loss of every step.
 
     ``examples[first_rollout:]`` are rollouts; with a ``rollout_share`` that share of each batch is drawn from them.
@@ -250,9 +252,8 @@ def fit_pointer(gen: SkeletonGenerator, examples: list[_Example], *, steps: int,
     loss_fn = PointerLoss(gen)
     opt = torch.optim.Adam(gen.pointer_parameters(), lr=lr)
     rng = np.random.default_rng(seed)
-    n = min(batch_size, len(examples))
-    split = first_rollout if first_rollout is not None and 0 < first_rollout < len(examples) else None
-    k = 0 if split is None else min(round(rollout_share * n), len(examples) - split)
+    n, split = min(batch_size, len(examples)), first_rollout
+    k = min(round(rollout_share * n), len(examples) - split) if 0 < split < len(examples) else 0
     losses = []
     for _ in tqdm(range(steps), desc="pointer", leave=False):
         if k:
@@ -299,14 +300,12 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
         if phase:  # DAgger: roll the current pointer out, label with the expert, aggregate
             first = (phase - 1) * job.rollouts
             chosen = [pool[(first + k) % len(pool)] for k in range(min(job.rollouts, len(pool)))]
-            expert = (job.expert_sigma, job.expert_sigma_depth, job.expert_claim_bins, job.expert_claim_depth)
-            new = [rollout_example(p, gen, *expert)
-                   for p in tqdm(chosen, desc=f"rollouts {phase}")]  # fmt: skip
+            new = [rollout_example(p, gen, job) for p in tqdm(chosen, desc=f"rollouts {phase}")]
             state.setdefault("rollouts", []).extend(e for e in new if e is not None)
             examples += [e for e in new if e is not None]
-        mix = {"first_rollout": len(pool), "rollout_share": job.rollout_share}
         losses = fit_pointer(gen, examples, steps=job.steps, batch_size=job.batch_size, lr=job.lr,
-                             seed=job.seed + phase, **mix)  # fmt: skip
+                             seed=job.seed + phase, first_rollout=len(pool),
+                             rollout_share=job.rollout_share)  # fmt: skip
         state["log"].append({"phase": phase, "examples": len(examples), "loss_first": losses[0],
                              "loss_last": float(np.mean(losses[-20:])), "s": time.perf_counter() - t0})  # fmt: skip
         state.update(phase=phase + 1, pointer=gen.pointer.state_dict())
