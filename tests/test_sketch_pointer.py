@@ -18,7 +18,7 @@ from viprig.models.sketch_pointer import (
     collate,
     sequence_inputs,
 )
-from viprig.tokenizer import BOS, BRANCH, EOS, SkeletonTokenizer
+from viprig.tokenizer import BOS, BRANCH, EOS, NUM_BINS, SkeletonTokenizer
 
 torch.set_num_threads(1)
 FRONT = np.array([0.0, 0.0, -1.0])
@@ -105,6 +105,25 @@ def test_decoding_reads_what_teacher_forcing_reads():
     for i, tok in enumerate(tokens[:-1]):
         state.step(tok)
         torch.testing.assert_close(gen.pointer.step_bias(logits[0, i], state), full[i])
+
+
+def test_sharpness_scales_the_copy_in_decoding_only():
+    """Sharpness multiplies the bias on coordinate bins at decoding; BRANCH/EOS and teacher forcing keep theirs."""
+    gen, (_, sk) = _gen(), cross()
+    _open(gen.pointer)
+    tokens, t, lat, inputs = _inputs(gen, sk)
+    with torch.no_grad():
+        logits = gen.backbone(lat, t[:, :-1])
+        full = gen.pointer(logits, inputs)[0]
+        gen.pointer.sharpness = 3.0
+        torch.testing.assert_close(gen.pointer(logits, inputs)[0], full)  # the training loss never sees it
+    state, bins = _state(sk), slice(0, NUM_BINS)
+    for i, tok in enumerate(tokens[:-1]):
+        state.step(tok)
+        sharp = gen.pointer.step_bias(logits[0, i], state)
+        torch.testing.assert_close(sharp[bins], 3.0 * full[i, bins])
+        torch.testing.assert_close(sharp[[BRANCH, EOS]], full[i, [BRANCH, EOS]])
+    assert tiny_generator("ca4", pointer=True, pointer_sharpness=2.5).pointer.sharpness == 2.5  # from the config
 
 
 def test_decoding_with_a_pointer_is_seeded_and_fresh_pointers_change_nothing():

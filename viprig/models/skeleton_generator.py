@@ -58,6 +58,9 @@ class SkeletonGeneratorConfig:
             ``read_size`` samples per side at each half-width of ``read_radii`` (image frame).
         pointer: also the learned token-frame path over the lifted drawing (`viprig.models.sketch_pointer`),
             a bias on the logits trained in its own stage after the adapters; ``pointer_hidden`` is its width.
+        pointer_sharpness: the pointer's copy gate is multiplied by this when decoding, never in training
+            (`viprig.models.sketch_pointer.SketchPointer`); chosen on SynthRig val after training
+            (`viprig.train.pointer_sharpness`).
     """
 
     backbone: SkeletonBackboneConfig = field(default_factory=SkeletonBackboneConfig)
@@ -75,6 +78,7 @@ class SkeletonGeneratorConfig:
     read_radii: tuple[float, ...] = (0.08, 0.3)
     pointer: bool = False
     pointer_hidden: int = 32
+    pointer_sharpness: float = 1.0
 
     # Written by earlier versions: decoding options now in `viprig.pipeline.PipelineConfig`, and variants
     # measured and not shipped (docs/DEVIATIONS.md); loading drops them, or refuses a variant that was on.
@@ -121,7 +125,7 @@ class SkeletonGenerator(nn.Module):
         self.image_read = (
             ImageRead(dim=b.dim, size=c.read_size, radii=tuple(c.read_radii), hidden=b.dim) if c.sketch_read else None
         )
-        self.pointer = SketchPointer(hidden=c.pointer_hidden) if c.pointer else None
+        self.pointer = SketchPointer(hidden=c.pointer_hidden, sharpness=c.pointer_sharpness) if c.pointer else None
         block = {"dim": b.dim, "context_dim": b.dim, "heads": c.adapter_heads, "ff_mult": c.adapter_ff_mult}
         self.adapters = nn.ModuleDict(
             {

@@ -11,6 +11,11 @@ much the generator itself likes each candidate's bin. Its output is added to the
   the view ray, where the lift only guesses depth, tight across it);
 - on ``BRANCH`` and ``EOS`` at a joint boundary: two learned biases from how much of the drawing is covered.
 
+Cross-entropy fits ``g`` to hedge, as a calibrated per-token likelihood must; greedy decoding needs the copy
+sharper (a diagnosis on SynthRig val: free-decoded joints landed a median 2.4 bins across the view from the
+nearest drawn joint). So decoding multiplies ``g`` by ``sharpness``, a constant chosen on val after training,
+the way a sampling temperature is; training and teacher-forced scores never see it.
+
 Zero-initialized, the gate ``g`` and the boundary head's last layer make a fresh pointer add exactly 0, and a
 drawing with no joints (a blank prompt) adds 0 whatever the weights, so the generator is unchanged without a
 drawing. `PointerState` tracks decoding in numpy and is shared by training (over whole sequences) and decoding
@@ -211,10 +216,12 @@ class SketchPointer(nn.Module):
 
     Args:
         hidden: width of the candidate scorer.
+        sharpness: multiplies the copy gate in `step_bias` (decoding) only.
     """
 
-    def __init__(self, *, hidden: int = 32) -> None:
+    def __init__(self, *, hidden: int = 32, sharpness: float = 1.0) -> None:
         super().__init__()
+        self.sharpness = sharpness
         width = NUM_FEATURES + 1 + NUM_GLOBALS  # + the generator's log-probability of the candidate's bin
         self.scorer = nn.Sequential(nn.Linear(width, hidden), nn.GELU(), nn.Linear(hidden, 1))
         self.none = nn.Sequential(nn.Linear(NUM_GLOBALS + 1, 16), nn.GELU(), nn.Linear(16, 1))
@@ -275,4 +282,6 @@ class SketchPointer(nn.Module):
         x = {"phase": torch.tensor([[phase]]), "feats": t(feats.astype(np.float32)), "glob": t(glob.astype(np.float32)),
              "mu": t(mu.astype(np.float32)), "ray": t(ray.astype(np.float32)), "idx": t(idx),
              "valid": torch.ones(1, 1, len(mu), dtype=torch.bool)}  # fmt: skip
-        return self.forward(logits[None, None], x)[0, 0]
+        bias = self.forward(logits[None, None], x)[0, 0]
+        bias[:NUM_BINS] *= self.sharpness
+        return bias
