@@ -140,6 +140,26 @@ def test_kv_cache_matches_recompute(fusion):
 
 
 @pytest.mark.exact
+def test_decoding_step_is_exactly_the_generic_cached_path():
+    # `SkeletonBackbone.run` takes one new position with caches through `Block.stepper`: the same bits as the
+    # blocks' forward with the same caches, step after step and past the caches' first growth (64)
+    torch.manual_seed(0)
+    bb = SkeletonBackbone(tiny_backbone_config()).eval()
+    with torch.no_grad():
+        for p in bb.parameters():  # LayerNorm starts at 1 / 0: make every weight count
+            p.normal_(0, 0.3)
+        lean, generic = [{} for _ in bb.blocks], [{} for _ in bb.blocks]
+        prefix = torch.randn(1, 17, 32)
+        assert torch.equal(bb.run(prefix, caches=lean), bb.run(prefix, caches=generic))
+        for _ in range(60):
+            x = torch.randn(1, 1, 32)
+            h = x
+            for block, cache in zip(bb.blocks, generic):
+                h = block(h, causal=True, cache=cache)
+            assert torch.equal(bb.run(x, caches=lean), bb.norm(h))
+
+
+@pytest.mark.exact
 def test_same_seed_same_skeleton():
     gen = tiny_generator()
     points, _, prompt = inputs(B=1)

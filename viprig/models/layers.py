@@ -7,6 +7,7 @@ lengths, D width, H heads.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 import torch.nn.functional as F
@@ -44,7 +45,7 @@ class Attention(nn.Module):
         q = self.to_q(x).view(B, N, self.heads, -1).transpose(1, 2)  # (B, H, N, d)
         k, v = kv if kv is not None else self.context_kv(x if context is None else context)  # (B, H, M, d)
         if cache is not None:
-            k, v = _append_to_cache(cache, k, v)
+            k, v = _append_to_cache(cache, torch.stack((k, v)))
         mask = None
         if bias is not None:
             mask = bias
@@ -69,26 +70,22 @@ class Attention(nn.Module):
         return tuple(t.view(B, M, self.heads, -1).transpose(1, 2) for t in (k, v))
 
 
-def _append_to_cache(cache: dict, k: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Self-attention decoding: append new keys/values (B, H, N, d) to the earlier steps' and return all.
+def _append_to_cache(cache: dict, kv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Self-attention decoding: append new keys and values (2, B, H, N, d) to the earlier steps' and return all.
 
-    The buffers grow by doubling, so a T-token decode copies O(T) values in all instead of
-    re-concatenating the whole cache at every step.
+    Keys and values share one buffer (one copy per step). It grows by doubling, so a T-token decode copies
+    O(T) values in all instead of re-concatenating the whole cache at every step.
     """
-    n0, N = cache.get("n", 0), k.shape[2]
-    buf_k = cache.get("k")
-    if buf_k is None or n0 + N > buf_k.shape[2]:
-        cap = max(2 * (n0 + N), 64)
-        new_k = k.new_empty(k.shape[0], k.shape[1], cap, k.shape[3])
-        new_v = v.new_empty(v.shape[0], v.shape[1], cap, v.shape[3])
+    n0, N = cache.get("n", 0), kv.shape[3]
+    buf = cache.get("kv")
+    if buf is None or n0 + N > buf.shape[3]:
+        new = kv.new_empty(*kv.shape[:3], max(2 * (n0 + N), 64), kv.shape[4])
         if n0:
-            new_k[:, :, :n0] = buf_k[:, :, :n0]
-            new_v[:, :, :n0] = cache["v"][:, :, :n0]
-        cache["k"], cache["v"] = new_k, new_v
-    cache["k"][:, :, n0 : n0 + N] = k
-    cache["v"][:, :, n0 : n0 + N] = v
+            new[:, :, :, :n0] = buf[:, :, :, :n0]
+        cache["kv"] = buf = new
+    buf[:, :, :, n0 : n0 + N] = kv
     cache["n"] = n0 + N
-    return cache["k"][:, :, : n0 + N], cache["v"][:, :, : n0 + N]
+    return buf[0, :, :, : n0 + N], buf[1, :, :, : n0 + N]
 
 
 class FeedForward(nn.Module):
@@ -117,6 +114,33 @@ class Block(nn.Module):
             context = self.context_norm(context)
         x = x + self.attn(self.norm(x), context, **attn_kwargs)
         return x + self.ff(x)
+
+    def stepper(self) -> Callable[[torch.Tensor, dict], torch.Tensor]:
+        """``step(x, cache)``: ``forward(x, causal=True, cache=cache)`` of a self-attention block for one new position.
+
+        Decoding runs every layer once per token on a (B, 1, D) input, where nn.Module calls and attribute lookups
+        took about a fifth of the skeleton backbone's decoding time on CPU. The step binds the weights once (call this
+        once per decode) and calls the same kernels on the same values in the same order, so the numbers are the
+        same; the one query sees every cached key, so there is no mask, and its key and value go into the cache in
+        one copy.
+        """
+        assert self.context_norm is None, "the decoding step is the self-attention block's"
+        n1, attn, (n2, up, act, down) = self.norm, self.attn, self.ff.net
+        heads, approximate = attn.heads, act.approximate
+        ln1 = n1.normalized_shape, n1.weight, n1.bias, n1.eps
+        ln2 = n2.normalized_shape, n2.weight, n2.bias, n2.eps
+        (wq, bq), (wkv, bkv), (wo, bo) = ((m.weight, m.bias) for m in (attn.to_q, attn.to_kv, attn.to_out))
+        (wu, bu), (wd, bd) = (up.weight, up.bias), (down.weight, down.bias)
+
+        def step(x: torch.Tensor, cache: dict) -> torch.Tensor:  # (B, 1, D) -> (B, 1, D)
+            B, N, D = x.shape
+            h = F.layer_norm(x, *ln1)
+            q = F.linear(h, wq, bq).view(B, N, heads, -1).transpose(1, 2)  # (B, H, N, d)
+            k, v = _append_to_cache(cache, F.linear(h, wkv, bkv).view(B, N, 2, heads, -1).permute(2, 0, 3, 1, 4))
+            x = x + F.linear(F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, N, D), wo, bo)
+            return x + F.linear(F.gelu(F.linear(F.layer_norm(x, *ln2), wu, bu), approximate=approximate), wd, bd)
+
+        return step
 
 
 class FourierEmbed(nn.Module):

@@ -91,6 +91,12 @@ class SkeletonBackbone(nn.Module):
         pos = torch.arange(pos_offset, pos_offset + T, device=tokens.device)
         return self.tok_embed(tokens) + self.pos_embed(pos)[None]
 
+    def embed_token(self, token: int, pos: int) -> torch.Tensor:
+        """`embed_tokens` of one token id at position ``pos`` → (1, 1, D), by indexing the tables (decoding)."""
+        if pos >= self.config.max_tokens:
+            raise ValueError(f"token sequence of {pos + 1} exceeds max_tokens={self.config.max_tokens}")
+        return (self.tok_embed.weight[token] + self.pos_embed.weight[pos])[None, None]
+
     def run(self, x: torch.Tensor, *, caches: list[dict] | None = None, hook: Hook | None = None) -> torch.Tensor:
         """Run the transformer layers.
 
@@ -102,11 +108,28 @@ class SkeletonBackbone(nn.Module):
         Returns:
             (B, S, D) final hidden states (normalized).
         """
+        if caches is not None and x.shape[1] == 1:  # one decoding step: the lean path, the same numbers
+            return self._step(x, caches, hook)
         for i, block in enumerate(self.blocks):
             x = block(x, causal=True, cache=None if caches is None else caches[i])
             if hook is not None:
                 x = hook(i, x)
         return self.norm(x)
+
+    def _step(self, x: torch.Tensor, caches: list[dict], hook: Hook | None) -> torch.Tensor:
+        """`run` of one new position (B, 1, D) with the caches, through each block's `Block.stepper`.
+
+        A layer's cache is its decoding state: the keys and values so far, and the step with the weights bound
+        at the first step of this decode.
+        """
+        for i, (block, cache) in enumerate(zip(self.blocks, caches)):
+            if "step" not in cache:
+                cache["step"] = block.stepper()
+            x = cache["step"](x, cache)
+            if hook is not None:
+                x = hook(i, x)
+        n = self.norm
+        return F.layer_norm(x, n.normalized_shape, n.weight, n.bias, n.eps)
 
     def logits(self, h: torch.Tensor) -> torch.Tensor:
         """(B, T, D) hidden states → (B, T, V) next-token logits."""

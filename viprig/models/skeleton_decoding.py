@@ -131,8 +131,7 @@ def decode_tokens(
             pos = add_anchor(tok).to(prefix)
             hook.at(pos if use_cache else model._positions(P, pos))
         if use_cache:
-            x = model.backbone.embed_tokens(torch.tensor([[tok]], device=prefix.device), len(tokens) - 1)
-            h = model.backbone.run(x, caches=caches, hook=hook)[0, -1]
+            h = model.backbone.run(model.backbone.embed_token(tok, len(tokens) - 1), caches=caches, hook=hook)[0, -1]
         else:  # recompute the whole sequence: the reference the KV cache must match
             x = torch.cat([prefix, model.backbone.embed_tokens(torch.tensor([tokens], device=prefix.device))], 1)
             h = model.backbone.run(x, hook=hook)[0, -1]
