@@ -107,8 +107,9 @@ def test_decoding_reads_what_teacher_forcing_reads():
         torch.testing.assert_close(gen.pointer.step_bias(logits[0, i], state), full[i])
 
 
-def test_sharpness_scales_the_copy_in_decoding_only():
-    """Sharpness multiplies the bias on coordinate bins at decoding; BRANCH/EOS and teacher forcing keep theirs."""
+def test_sharpness_sharpens_where_among_bins_in_decoding_only():
+    """Sharpness multiplies the copy's bias across coordinate bins at decoding, after the root, keeping the odds of
+    a bin against BRANCH and EOS; teacher forcing never sees it."""
     gen, (_, sk) = _gen(), cross()
     _open(gen.pointer)
     tokens, t, lat, inputs = _inputs(gen, sk)
@@ -120,9 +121,15 @@ def test_sharpness_scales_the_copy_in_decoding_only():
     state, bins = _state(sk), slice(0, NUM_BINS)
     for i, tok in enumerate(tokens[:-1]):
         state.step(tok)
-        sharp = gen.pointer.step_bias(logits[0, i], state)
-        torch.testing.assert_close(sharp[bins], 3.0 * full[i, bins])
-        torch.testing.assert_close(sharp[[BRANCH, EOS]], full[i, [BRANCH, EOS]])
+        net, plain, sharp = logits[0, i], full[i], gen.pointer.step_bias(logits[0, i], state)
+        torch.testing.assert_close(sharp[[BRANCH, EOS]], plain[[BRANCH, EOS]])
+        if not state.joints:  # the root's bins: unchanged
+            torch.testing.assert_close(sharp, plain)
+            continue
+        offset = sharp[bins] - 3.0 * plain[bins]
+        torch.testing.assert_close(offset, offset[:1].expand_as(offset))  # 3x across bins, up to one constant
+        mass = [torch.logsumexp(net[bins] + b[bins], 0) for b in (plain, sharp)]
+        torch.testing.assert_close(mass[1], mass[0])  # a bin as likely against BRANCH / EOS as before
     assert tiny_generator("ca4", pointer=True, pointer_sharpness=2.5).pointer.sharpness == 2.5  # from the config
 
 

@@ -14,7 +14,11 @@ much the generator itself likes each candidate's bin. Its output is added to the
 Cross-entropy fits ``g`` to hedge, as a calibrated per-token likelihood must; greedy decoding needs the copy
 sharper (a diagnosis on SynthRig val: free-decoded joints landed a median 2.4 bins across the view from the
 nearest drawn joint). So decoding multiplies ``g`` by ``sharpness``, a constant chosen on val after training,
-the way a sampling temperature is; training and teacher-forced scores never see it.
+the way a sampling temperature is; training and teacher-forced scores never see it. Sharpening moves mass
+between bins only: at a joint boundary the odds of a next joint against BRANCH and EOS stay the pointer's as
+trained (scaled with them, a copy that outbids EOS decoded 105 joints for a 19-joint drawing). And the root's
+bins are left unsharpened: a drawing's bones have no direction, so which drawn joint is the root is the
+pointer's guess, and sharpened it rooted a drawn humanoid at its ankle.
 
 Zero-initialized, the gate ``g`` and the boundary head's last layer make a fresh pointer add exactly 0, and a
 drawing with no joints (a blank prompt) adds 0 whatever the weights, so the generator is unchanged without a
@@ -283,5 +287,11 @@ class SketchPointer(nn.Module):
              "mu": t(mu.astype(np.float32)), "ray": t(ray.astype(np.float32)), "idx": t(idx),
              "valid": torch.ones(1, 1, len(mu), dtype=torch.bool)}  # fmt: skip
         bias = self.forward(logits[None, None], x)[0, 0]
-        bias[:NUM_BINS] *= self.sharpness
+        if self.sharpness == 1.0 or not state.joints:  # no joint out yet: the root's bins stay a hedge (docstring)
+            return bias
+        net = logits[:NUM_BINS].float()
+        sharp = self.sharpness * bias[:NUM_BINS]
+        # where among the bins, not whether a bin: BRANCH and EOS keep the odds they had against all bins
+        shift = torch.logsumexp(net + sharp, 0) - torch.logsumexp(net + bias[:NUM_BINS], 0)
+        bias[:NUM_BINS] = sharp - shift
         return bias

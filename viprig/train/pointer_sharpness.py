@@ -1,13 +1,13 @@
 """Choose the sketch pointer's decoding sharpness on SynthRig val (issue 18), after the pointer has trained.
 
-    python -m viprig.train.pointer_sharpness WEIGHTS --grid 1 3 4 5 6 --n-val 40 --out runs/skeleton-pointer-sharp
+    python -m viprig.train.pointer_sharpness WEIGHTS --grid 1 2 3 4 --n-val 40 --out runs/skeleton-pointer-sharp
 
 Teacher forcing fits the pointer's copy gate to hedge; greedy decoding needs it sharper (`SketchPointer`).
 This decodes ``n_val`` validation characters freely (the prompt, no guide: only the learned path reads the
-drawing) at every sharpness of the grid, keeps the one with the lowest mean CD-J2J (prompt-following breaks
-ties), and saves the generator with it in its config. Validation characters are neither trained on nor in the
-test sets, so the choice is the recipe's, not the benchmark's. Greedy decoding is deterministic: the same
-weights and grid give the same choice.
+drawing) at every sharpness of the grid, keeps the one with the lowest mean CD-J2J that over-generates no
+more often than no sharpening (`best_sharpness`), and saves the generator with it in its config. Validation
+characters are neither trained on nor in the test sets, so the choice is the recipe's, not the benchmark's.
+Greedy decoding is deterministic: the same weights and grid give the same choice.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ def sharpness_table(base, generator, cases: list, grid: list[float]) -> list[dic
         grid: sharpness values to try.
 
     Returns:
-        One row per value: ``{"sharpness", "j2j", "follow", "failures", "seconds"}`` (CD in percent).
+        One row per value: ``{"sharpness", "j2j", "follow", "failures", "seconds", "over"}`` (CD in percent;
+        ``over``: % of cases decoded to more than 1.5× the true joint count, which Chamfer distances hide).
     """
     from ..bench import skeleton as sk
 
@@ -38,8 +39,16 @@ def sharpness_table(base, generator, cases: list, grid: list[float]) -> list[dic
     try:
         for s in grid:
             generator.pointer.sharpness = float(s)
-            r = sk.evaluate({"free": sk.prompted(base, generator, False)}, cases, f"sharpness {s:g}")["free"]
-            rows.append({"sharpness": float(s), **{k: r[k] for k in ("j2j", "follow", "failures", "seconds")}})
+            method, over = sk.prompted(base, generator, False), []
+
+            def counted(case, method=method, over=over):
+                pred = method(case)
+                over.append(pred.num_joints > 1.5 * case.skeleton.num_joints)
+                return pred
+
+            r = sk.evaluate({"free": counted}, cases, f"sharpness {s:g}")["free"]
+            rows.append({"sharpness": float(s), **{k: r[k] for k in ("j2j", "follow", "failures", "seconds")},
+                         "over": 100.0 * sum(over) / max(len(over), 1)})  # fmt: skip
             print(rows[-1], flush=True)
     finally:
         generator.pointer.sharpness = kept
@@ -47,8 +56,12 @@ def sharpness_table(base, generator, cases: list, grid: list[float]) -> list[dic
 
 
 def best_sharpness(rows: list[dict]) -> float:
-    """The grid value with the lowest mean CD-J2J, ties to the higher prompt-following (failures count first)."""
-    return min(rows, key=lambda r: (r["failures"], r["j2j"], -(r["follow"] or 0.0)))["sharpness"]
+    """The grid value with the lowest mean CD-J2J among those that over-generate no more often than sharpness 1
+    (when the grid has it): Chamfer distances barely see extra joints, so a gain there must not buy more of them.
+    Failures count first; ties go to the higher prompt-following."""
+    base = next((r["over"] for r in rows if r["sharpness"] == 1.0), float("inf"))
+    ok = [r for r in rows if r["over"] <= base] or rows
+    return min(ok, key=lambda r: (r["failures"], r["j2j"], -(r["follow"] or 0.0)))["sharpness"]
 
 
 def main() -> None:
