@@ -70,6 +70,8 @@ class SkeletonPointerJob:
             nothing is asked for again.
         expert_claim_depth: the depth spread (bins) that test uses (None: ``expert_sigma_depth``); a large one
             claims by the distance across the view alone, which is all the pointer can see.
+        rollout_sharpness: the pointer sharpness the rollouts decode with (1: as trained, as shipped before the
+            sharpness existed); the decoding sharpness makes DAgger visit the states a sharpened pointer reaches.
         seed: seeds data order and prompts.
     """
 
@@ -91,6 +93,7 @@ class SkeletonPointerJob:
     rollout_share: float = 0.0
     expert_claim_bins: float = 4.2
     expert_claim_depth: float | None = None
+    rollout_sharpness: float = 1.0
     seed: int = 0
 
 
@@ -298,6 +301,7 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
     examples += state.get("rollouts", [])
     for phase in range(state["phase"], job.rounds + 1):
         if phase:  # DAgger: roll the current pointer out, label with the expert, aggregate
+            gen.pointer.sharpness = job.rollout_sharpness
             first = (phase - 1) * job.rollouts
             chosen = [pool[(first + k) % len(pool)] for k in range(min(job.rollouts, len(pool)))]
             new = [rollout_example(p, gen, job) for p in tqdm(chosen, desc=f"rollouts {phase}")]
