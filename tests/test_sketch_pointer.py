@@ -93,14 +93,19 @@ def test_gradient_reaches_every_pointer_parameter_and_nothing_else():
     assert all(p.grad is None for n, p in gen.named_parameters() if not n.startswith("pointer."))
 
 
-def test_decoding_reads_what_teacher_forcing_reads():
-    """The bias of each decoding step equals the teacher-forced bias at that position (same state, same logits)."""
-    gen, (_, sk) = _gen(), cross()
+def _teacher_forced(gen, sk):
+    """An opened pointer's tokens, the backbone's logits on them and the pointer's teacher-forced bias (T, V)."""
     _open(gen.pointer)
     tokens, t, lat, inputs = _inputs(gen, sk)
     with torch.no_grad():
         logits = gen.backbone(lat, t[:, :-1])
-        full = gen.pointer(logits, inputs)[0]
+        return tokens, logits, inputs, gen.pointer(logits, inputs)[0]
+
+
+def test_decoding_reads_what_teacher_forcing_reads():
+    """The bias of each decoding step equals the teacher-forced bias at that position (same state, same logits)."""
+    gen, (_, sk) = _gen(), cross()
+    tokens, logits, _, full = _teacher_forced(gen, sk)
     state = _state(sk)
     for i, tok in enumerate(tokens[:-1]):
         state.step(tok)
@@ -111,12 +116,9 @@ def test_sharpness_sharpens_where_among_bins_in_decoding_only():
     """Sharpness multiplies the copy's bias across coordinate bins at decoding, after the root, keeping the odds of
     a bin against BRANCH and EOS; teacher forcing never sees it."""
     gen, (_, sk) = _gen(), cross()
-    _open(gen.pointer)
-    tokens, t, lat, inputs = _inputs(gen, sk)
+    tokens, logits, inputs, full = _teacher_forced(gen, sk)
+    gen.pointer.sharpness = 3.0
     with torch.no_grad():
-        logits = gen.backbone(lat, t[:, :-1])
-        full = gen.pointer(logits, inputs)[0]
-        gen.pointer.sharpness = 3.0
         torch.testing.assert_close(gen.pointer(logits, inputs)[0], full)  # the training loss never sees it
     state, bins = _state(sk), slice(0, NUM_BINS)
     for i, tok in enumerate(tokens[:-1]):

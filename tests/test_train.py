@@ -355,3 +355,16 @@ def test_pointer_job_trains_only_the_pointer_with_dagger_rounds_and_resumes(tmp_
     # one more round on resume: the finished phases are not redone
     job.rounds = 2
     assert [r["phase"] for r in train_pointer(job, samples, resume=True)["log"]] == [0, 1, 2]
+
+
+def test_pointer_sharpness_is_the_lowest_cd_that_does_not_over_generate_more():
+    from viprig.train.pointer_sharpness import best_sharpness
+
+    def row(s, j2j, over, follow=50.0, failures=0):
+        return {"sharpness": s, "j2j": j2j, "over": over, "follow": follow, "failures": failures}
+
+    rows = [row(1.0, 3.9, 25.0), row(2.0, 2.6, 32.5), row(3.0, 2.2, 12.5), row(4.0, 1.8, 37.5)]
+    assert best_sharpness(rows) == 3.0  # 4 has the lowest CD but over-generates more often than 1
+    assert best_sharpness(rows[1:]) == 4.0  # without the unsharpened row there is nothing to hold it to
+    assert best_sharpness([row(1.0, 3.9, 25.0), row(3.0, 2.2, 12.5, failures=1)]) == 1.0  # failures count first
+    assert best_sharpness([row(1.0, 2.0, 0.0, follow=50.0), row(2.0, 2.0, 0.0, follow=80.0)]) == 2.0  # ties: following

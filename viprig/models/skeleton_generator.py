@@ -58,9 +58,9 @@ class SkeletonGeneratorConfig:
             ``read_size`` samples per side at each half-width of ``read_radii`` (image frame).
         pointer: also the learned token-frame path over the lifted drawing (`viprig.models.sketch_pointer`),
             a bias on the logits trained in its own stage after the adapters; ``pointer_hidden`` is its width.
-        pointer_sharpness: the pointer's copy gate is multiplied by this when decoding, never in training
-            (`viprig.models.sketch_pointer.SketchPointer`); chosen on SynthRig val after training
-            (`viprig.train.pointer_sharpness`).
+        pointer_sharpness: how much sharper the pointer's copy is when decoding, never in training (across the
+            coordinate bins only, after the root: `viprig.models.sketch_pointer`); chosen on SynthRig val after
+            training (`viprig.train.pointer_sharpness`).
     """
 
     backbone: SkeletonBackboneConfig = field(default_factory=SkeletonBackboneConfig)

@@ -220,7 +220,8 @@ class SketchPointer(nn.Module):
 
     Args:
         hidden: width of the candidate scorer.
-        sharpness: multiplies the copy gate in `step_bias` (decoding) only.
+        sharpness: multiplies the copy's bias across the coordinate bins in `step_bias` (decoding) only, after
+            the root's bins (module docstring).
     """
 
     def __init__(self, *, hidden: int = 32, sharpness: float = 1.0) -> None:

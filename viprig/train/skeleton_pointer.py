@@ -70,8 +70,8 @@ class SkeletonPointerJob:
             nothing is asked for again.
         expert_claim_depth: the depth spread (bins) that test uses (None: ``expert_sigma_depth``); a large one
             claims by the distance across the view alone, which is all the pointer can see.
-        rollout_sharpness: the pointer sharpness the rollouts decode with (1: as trained, as shipped before the
-            sharpness existed); the decoding sharpness makes DAgger visit the states a sharpened pointer reaches.
+        rollout_sharpness: the pointer sharpness the rollouts decode with (1: as trained, as shipped), so DAgger
+            visits the states a sharpened pointer reaches; a round at 3 over-generated more (docs/RESULTS.md).
         seed: seeds data order and prompts.
     """
 
@@ -301,10 +301,11 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
     examples += state.get("rollouts", [])
     for phase in range(state["phase"], job.rounds + 1):
         if phase:  # DAgger: roll the current pointer out, label with the expert, aggregate
-            gen.pointer.sharpness = job.rollout_sharpness
             first = (phase - 1) * job.rollouts
             chosen = [pool[(first + k) % len(pool)] for k in range(min(job.rollouts, len(pool)))]
+            gen.pointer.sharpness = job.rollout_sharpness
             new = [rollout_example(p, gen, job) for p in tqdm(chosen, desc=f"rollouts {phase}")]
+            gen.pointer.sharpness = gen.config.pointer_sharpness  # the saved model decodes as its config says
             state.setdefault("rollouts", []).extend(e for e in new if e is not None)
             examples += [e for e in new if e is not None]
         losses = fit_pointer(gen, examples, steps=job.steps, batch_size=job.batch_size, lr=job.lr,
