@@ -22,12 +22,16 @@ def test_skeleton_harness_counts_failures_and_follows_prompts():
     res = bench_skeleton.evaluate(
         {"sketch lift": lambda c: sketch_skeleton(c.mesh, c.skeleton_prompt, c.view), "broken": failing}, cases, "t"
     )
-    assert res["broken"] == {"n": 0, "failures": 2, "follow": 0.0, "seconds": res["broken"]["seconds"]}
+    broken = {"n": 0, "failures": 2, "follow": 0.0, "over": None, "joints": None, "seconds": res["broken"]["seconds"]}
+    assert res["broken"] == broken
     lift = res["sketch lift"]
     assert lift["n"] == 2 and lift["failures"] == 0
+    assert lift["over"] == 0.0 and 0.5 < lift["joints"] <= 1.5  # the lift of a clean drawing keeps its joints
     assert 0 <= lift["j2j"] < 10  # lifting the clean GT sketch lands near the GT skeleton
     table = bench_skeleton.table(res)
     assert table["rows"][0][0] == "sketch lift" and len(table["rows"][0]) == len(table["columns"])
+    counts = bench_skeleton.count_table(res)
+    assert counts["rows"][0][:2] == ["sketch lift", 0.0] and counts["rows"][1][1:3] == [None, None]
 
 
 def test_skinning_harness_scores_ground_truth_perfectly():

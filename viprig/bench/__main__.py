@@ -83,6 +83,8 @@ def _with_kinds(module, methods: dict, splits: dict) -> dict:
     for name, cases in splits.items():
         results = module.evaluate(methods, cases, name)
         tables[name] = module.table(results)
+        if hasattr(module, "count_table"):
+            tables[f"{name}, joint counts"] = module.count_table(results)
         if any(c.kind for c in cases):
             tables[f"{name}, per kind"] = module.kind_table(results)
     return tables

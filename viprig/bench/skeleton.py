@@ -27,12 +27,14 @@ def evaluate(methods: dict[str, Method], cases: list[Case], desc: str) -> dict[s
     """Run every method on every case. Failures (RigError) are counted, never dropped silently.
 
     Returns:
-        ``{method: {"j2j","j2b","b2b","n","failures","follow","seconds"}}`` (CDs in percent), plus ``by_kind``
-        (``{kind: aggregate}``) when the cases carry kinds (real rigs).
+        ``{method: {"j2j","j2b","b2b","n","failures","follow","over","joints","seconds"}}`` (CDs in percent;
+        ``over``: % of the skeletons with more than 1.5× the true joint count, which Chamfer distances barely
+        see; ``joints``: mean ratio of joint counts, predicted / true), plus ``by_kind`` (``{kind: aggregate}``)
+        when the cases carry kinds (real rigs).
     """
     out = {}
     for name, fn in methods.items():
-        results, follow, t0 = [], [], time.perf_counter()
+        results, follow, ratio, t0 = [], [], [], time.perf_counter()
         for case in tqdm(cases, desc=f"{desc}: {name}", leave=False):
             try:
                 pred = fn(case)
@@ -41,12 +43,15 @@ def evaluate(methods: dict[str, Method], cases: list[Case], desc: str) -> dict[s
                 follow.append(False)
                 continue
             results.append(metrics.skeleton_cd(pred, case.skeleton))
+            ratio.append(pred.num_joints / case.skeleton.num_joints)
             if len(case.variants) > 1:
                 follow.append(metrics.prompt_following(pred, case.variants, case.target))
         agg = metrics.aggregate(results)
         if any(c.kind for c in cases):
             agg["by_kind"] = by_kind(results, cases)
         agg["follow"] = 100.0 * sum(follow) / len(follow) if follow else None
+        agg["over"] = 100.0 * sum(r > 1.5 for r in ratio) / len(ratio) if ratio else None
+        agg["joints"] = sum(ratio) / len(ratio) if ratio else None
         agg["seconds"] = (time.perf_counter() - t0) / max(len(cases), 1)
         out[name] = agg
     return out
@@ -59,6 +64,13 @@ def table(results: dict[str, dict]) -> dict:
         for m, r in results.items()
     ]
     cols = ["method", "CD-J2J %", "CD-J2B %", "CD-B2B %", "failures", "n", "prompt-following %", "s / mesh"]
+    return {"columns": cols, "rows": rows}
+
+
+def count_table(results: dict[str, dict]) -> dict:
+    """Rows of joint counts: how often each method over-generates, which the Chamfer columns barely show."""
+    rows = [[m, r.get("over"), r.get("joints"), r["n"]] for m, r in results.items()]
+    cols = ["method", "over-generated % (> 1.5× the true joints)", "joints / true joints", "n"]
     return {"columns": cols, "rows": rows}
 
 

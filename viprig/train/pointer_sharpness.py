@@ -28,8 +28,7 @@ def sharpness_table(base, generator, cases: list, grid: list[float]) -> list[dic
         grid: sharpness values to try.
 
     Returns:
-        One row per value: ``{"sharpness", "j2j", "follow", "failures", "seconds", "over"}`` (CD in percent;
-        ``over``: % of cases decoded to more than 1.5× the true joint count, which Chamfer distances hide).
+        One row per value: ``{"sharpness", "j2j", "follow", "failures", "seconds", "over"}`` (`evaluate`'s).
     """
     from ..bench import skeleton as sk
 
@@ -39,16 +38,8 @@ def sharpness_table(base, generator, cases: list, grid: list[float]) -> list[dic
     try:
         for s in grid:
             generator.pointer.sharpness = float(s)
-            method, over = sk.prompted(base, generator, False), []
-
-            def counted(case, method=method, over=over):
-                pred = method(case)
-                over.append(pred.num_joints > 1.5 * case.skeleton.num_joints)
-                return pred
-
-            r = sk.evaluate({"free": counted}, cases, f"sharpness {s:g}")["free"]
-            rows.append({"sharpness": float(s), **{k: r[k] for k in ("j2j", "follow", "failures", "seconds")},
-                         "over": 100.0 * sum(over) / max(len(over), 1)})  # fmt: skip
+            r = sk.evaluate({"free": sk.prompted(base, generator, False)}, cases, f"sharpness {s:g}")["free"]
+            rows.append({"sharpness": float(s), **{k: r[k] for k in ("j2j", "follow", "failures", "seconds", "over")}})
             print(rows[-1], flush=True)
     finally:
         generator.pointer.sharpness = kept
