@@ -109,6 +109,26 @@ def test_chunked_equals_unchunked(variant, spatial):
 
 
 @pytest.mark.parametrize("spatial", [False, True])
+def test_context_index_is_the_context_of_those_points(spatial):
+    """``context_index`` reuses the query points' features; it must give what encoding them as ``context`` gives."""
+    m = model("full", spatial=spatial)
+    with torch.no_grad():
+        for name, p in m.named_parameters():  # nonzero gates so the adapters take part
+            if name.endswith(("alpha", "beta")):
+                p.fill_(0.5)
+        pts, joints, hops, mask, lat, tokens = batch(N=333)
+        pos = positions(N=333) if spatial else {}
+        idx = torch.arange(0, 333, 3)
+        if spatial:
+            pos["context_pos"] = pos["point_pos"][:, idx]
+        given = m(pts, joints, hops, mask, lat, tokens, context=pts[:, idx], chunk=50, **pos)
+        reused = m(pts, joints, hops, mask, lat, tokens, context_index=idx, chunk=50, **pos)
+        torch.testing.assert_close(reused, given, atol=1e-6, rtol=1e-6)
+        with pytest.raises(ValueError):
+            m(pts, joints, hops, mask, lat, tokens, context=pts[:, idx], context_index=idx, **pos)
+
+
+@pytest.mark.parametrize("spatial", [False, True])
 def test_trainable_set_is_resampler_and_adapters(spatial):
     for variant in VARIANTS:
         m = model(variant, spatial=spatial)

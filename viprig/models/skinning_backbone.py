@@ -337,6 +337,7 @@ class SkinningBackbone(nn.Module):
         latents: torch.Tensor,
         *,
         context: torch.Tensor | None = None,
+        context_index: torch.Tensor | None = None,
         chunk: int | None = None,
         **match,
     ) -> torch.Tensor:
@@ -347,6 +348,8 @@ class SkinningBackbone(nn.Module):
             joints: (B, J, 9) joint inputs; hops (B, J, J); mask (B, J) bool.
             latents: (B, L, shape.dim) shape latents.
             context: (B, Nc, 6) points the joints attend to (None = the query points).
+            context_index: (Nc,) long, instead of ``context``: the joints attend to these query points. The point
+                stream treats each point alone, so their features are the query stream's rows, not encoded again.
             chunk: points per chunk (None = one chunk).
             **match: `match`'s other keywords (``inject``, ``log``, ``point_pos`` / ``context_pos`` /
                 ``joint_pos``, ``prior``).
@@ -355,7 +358,11 @@ class SkinningBackbone(nn.Module):
             (B, N, J) weights or log-weights.
         """
         f_p = self.point_stream(points, latents, chunk=chunk)
+        if context is not None and context_index is not None:
+            raise ValueError("pass context or context_index, not both")
         f_ctx = None if context is None else self.point_stream(context, latents, chunk=chunk)
+        if context_index is not None:
+            f_ctx = f_p[:, context_index]
         f_j = self.joint_stream(joints, hops, mask, latents)
         return self.match(f_p, f_j, mask, f_ctx=f_ctx, chunk=chunk, **match)
 

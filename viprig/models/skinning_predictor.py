@@ -231,8 +231,8 @@ class SkinningPredictor(nn.Module):
         Args:
             points, joints, hops, mask, latents: as `SkinningBackbone.forward`.
             prompt_tokens: (B, M, vis_dim) `E_vis` tokens, or None for the plain backbone.
-            **stream: `SkinningBackbone.forward`'s keywords (``context``, ``chunk``, ``log``, and the
-                ``point_pos`` / ``context_pos`` / ``joint_pos`` rows from `prepare`, which a ``spatial``
+            **stream: `SkinningBackbone.forward`'s keywords (``context`` or ``context_index``, ``chunk``, ``log``,
+                and the ``point_pos`` / ``context_pos`` / ``joint_pos`` rows from `prepare`, which a ``spatial``
                 model reads; without them it attends by content alone; ``prior`` (B, N, J) distances for a
                 backbone with ``config.prior``).
 
@@ -311,9 +311,8 @@ def predict_weights(
                            f"{pts.shape[1]} and {joints.shape[1]}")  # fmt: skip
     V = pts.shape[1]
     if V > max_context:
-        idx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))).to(dev)
-        ctx = pts[:, idx]
-        context_pos = None if p_pos is None else p_pos[:, idx]
+        ctx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))).to(dev)
+        context_pos = None if p_pos is None else p_pos[:, ctx]
     backbone = model.backbone if isinstance(model, SkinningPredictor) else model
     if (prior is not None) != backbone.config.prior:
         raise RigError("this skinning backbone " + ("needs the geometric prior (prior=)" if backbone.config.prior
@@ -329,11 +328,11 @@ def predict_weights(
     if isinstance(model, SkinningPredictor):
         pt = None if prompt_tokens is None else (prompt_tokens if prompt_tokens.dim() == 3 else prompt_tokens[None])
         w = model(
-            pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context=ctx, chunk=chunk,
+            pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context_index=ctx, chunk=chunk,
             point_pos=p_pos, context_pos=context_pos, joint_pos=j_pos, log=matched, prior=d,
         )  # fmt: skip
     else:
-        w = model(pts, joints.to(dt), hops, mask, lat, context=ctx, chunk=chunk, log=matched, prior=d)
+        w = model(pts, joints.to(dt), hops, mask, lat, context_index=ctx, chunk=chunk, log=matched, prior=d)
     w = w[0].float().cpu().numpy()
     log_w, w = (w, np.exp(w)) if matched else (None, w)
     if prune > 0:
