@@ -9,7 +9,7 @@ import pytest
 from _toy import tube
 
 from viprig.baselines import bone_heat_weights, gvb_weights
-from viprig.baselines.bone_heat import joint_segments
+from viprig.baselines.bone_heat import joint_distances, joint_segments, owned_distances, segment_projection
 from viprig.skeleton import Skeleton
 
 BASELINES = [bone_heat_weights, gvb_weights]
@@ -61,6 +61,22 @@ def test_joint_segments_follow_the_convention():
     np.testing.assert_allclose(a[0], [0, -0.8, 0])
     np.testing.assert_allclose(b[0], [0, 0, 0])  # joint 0 owns 0 → 1
     np.testing.assert_allclose(b[2], [0, 1.0, 0])  # the leaf's tip: a quarter of its parent bone beyond it
+
+
+def test_owned_distances_are_joint_distances_without_the_index():
+    """The per-coordinate segment distances: exact point-to-segment distances, and per joint the minimum over its
+    own segments, the same bits `joint_distances` (which also finds which segment) gives."""
+    rng = np.random.default_rng(0)
+    sk = Skeleton(np.array([[0, 0, 0], [0, 0.5, 0], [0.3, 0.8, 0], [-0.3, 0.8, 0.1]]), np.array([-1, 0, 1, 1]))
+    pts = rng.normal(size=(200, 3))
+    a, b, _ = joint_segments(sk)
+    d, t = segment_projection(pts, a, b)
+    ref_t = np.clip(((pts[:, None] - a) * (b - a)).sum(-1) / ((b - a) ** 2).sum(-1), 0, 1)
+    np.testing.assert_allclose(t, ref_t, atol=1e-12)
+    np.testing.assert_allclose(d, np.linalg.norm(pts[:, None] - (a + ref_t[..., None] * (b - a)), axis=-1), atol=1e-12)
+    dist, seg = joint_distances(pts, sk)
+    assert np.array_equal(owned_distances(pts, sk), dist)
+    assert np.array_equal(np.take_along_axis(d, seg, axis=1), dist)
 
 
 @pytest.mark.parametrize("fn", BASELINES, ids=lambda f: f.__name__)

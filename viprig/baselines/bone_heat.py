@@ -71,11 +71,24 @@ def segment_projection(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> tupl
     Returns:
         distances (V, S) and closest-point parameters t (V, S) in [0, 1].
     """
+    # One coordinate at a time on (V, S) arrays, summed x, y, z in that order as a reduction over a length-3
+    # axis (and np.linalg.norm) does: the same numbers without (V, S, 3) temporaries, several times faster.
     ab = b - a  # (S, 3)
     ab2 = np.maximum((ab * ab).sum(1), 1e-20)
-    t = np.clip(((points[:, None, :] - a[None]) * ab[None]).sum(-1) / ab2, 0.0, 1.0)  # (V, S)
-    closest = a[None] + t[..., None] * ab[None]
-    return np.linalg.norm(points[:, None, :] - closest, axis=-1), t
+    rel = [points[:, k, None] - a[None, :, k] for k in range(3)]  # (V, S) each
+    t = np.clip((rel[0] * ab[:, 0] + rel[1] * ab[:, 1] + rel[2] * ab[:, 2]) / ab2, 0.0, 1.0)  # (V, S)
+    e = [points[:, k, None] - (a[None, :, k] + t * ab[:, k]) for k in range(3)]
+    return np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]), t
+
+
+def owned_distances(points: np.ndarray, skeleton, *, leaf_tip: float = 0.25) -> np.ndarray:
+    """(V, J) distance from each point to each joint's owned segments: `joint_distances` without the index."""
+    a, b, owner = joint_segments(skeleton, leaf_tip=leaf_tip)
+    d_seg, _ = segment_projection(points, a, b)
+    # `joint_segments` lists each joint's segments together, joints in order, at least one each: a minimum
+    # over each run of columns is the minimum over the joint's segments
+    first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+    return np.minimum.reduceat(d_seg, first, axis=1)
 
 
 def joint_distances(points: np.ndarray, skeleton, *, leaf_tip: float = 0.25) -> tuple[np.ndarray, np.ndarray]:

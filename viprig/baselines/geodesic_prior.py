@@ -33,7 +33,7 @@ from scipy import ndimage
 from scipy.sparse.csgraph import dijkstra
 
 from ..errors import RigError
-from .bone_heat import joint_segments
+from .bone_heat import owned_distances
 from .gvb import voxel_graph
 
 _CORNERS = np.array([(i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1)])
@@ -60,29 +60,6 @@ def _surface_points(V: np.ndarray, F: np.ndarray, spacing: float) -> np.ndarray:
         pts = pa[:, None] * (1 - u - w)[None, :, None] + pb[:, None] * u[None, :, None] + pc[:, None] * w[None, :, None]
         out.append(pts.reshape(-1, 3))
     return np.concatenate(out)
-
-
-def _joint_distances(points: np.ndarray, skeleton, leaf_tip: float) -> np.ndarray:
-    """(P, J) distance from each point to each joint's owned segments: `bone_heat.joint_distances`'s values.
-
-    The same float64 operations in the same order, one coordinate at a time on (P, S) arrays: no (P, S, 3)
-    temporaries, no reductions over a length-3 axis and no nearest-segment index (which the prior never reads),
-    several times faster on the prior's voxels and lone vertices.
-    """
-    a, b, owner = joint_segments(skeleton, leaf_tip=leaf_tip)
-    ab = b - a  # (S, 3)
-    ab2 = np.maximum((ab * ab).sum(1), 1e-20)
-    rel = [points[:, k, None] - a[None, :, k] for k in range(3)]  # (P, S) each
-    t = np.clip((rel[0] * ab[:, 0] + rel[1] * ab[:, 1] + rel[2] * ab[:, 2]) / ab2, 0.0, 1.0)
-    sq = None
-    for k in range(3):  # |p − (a + t·ab)|² summed x, y, z in that order, as np.linalg.norm does
-        e = points[:, k, None] - (a[None, :, k] + t * ab[:, k])
-        sq = e * e if sq is None else sq + e * e
-    d_seg = np.sqrt(sq)
-    # `joint_segments` lists each joint's segments together, joints in order, at least one each: a minimum
-    # over each run of columns is the minimum over the joint's segments
-    first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
-    return np.minimum.reduceat(d_seg, first, axis=1)
 
 
 def _solid(V: np.ndarray, F: np.ndarray, resolution: int, winding: bool) -> tuple[np.ndarray, float, np.ndarray]:
@@ -168,7 +145,7 @@ def geodesic_prior(
     cells = np.argwhere(solid)
     n = len(cells)
     centres = origin + (cells + 0.5) * h
-    d_joint = _joint_distances(centres, skeleton, leaf_tip)  # (n, J) to each joint's owned segments
+    d_joint = owned_distances(centres, skeleton, leaf_tip=leaf_tip)  # (n, J) to each joint's owned segments
     seeds = []
     for j in range(J):
         s = np.flatnonzero(d_joint[:, j] <= 0.87 * h)  # the segment passes through (or by a corner of) the voxel
@@ -196,7 +173,7 @@ def geodesic_prior(
     lone = np.flatnonzero(~reached.any(1))
     D[~reached] = limit * diag  # beyond the limit (or in another part): far, clamped
     if len(lone):  # no joint reached it (a separate, boneless part): straight lines, so the row keeps an order
-        D[lone] = _joint_distances(V[lone], skeleton, leaf_tip)
+        D[lone] = owned_distances(V[lone], skeleton, leaf_tip=leaf_tip)
     return (D / diag).astype(np.float32)
 
 

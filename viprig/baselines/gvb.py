@@ -22,7 +22,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from ..errors import RigError
-from .bone_heat import joint_distances, joint_segments, mesh_arrays
+from .bone_heat import joint_segments, mesh_arrays, owned_distances
 
 _OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) > (0, 0, 0)])
 
@@ -129,14 +129,14 @@ def gvb_weights(
         seeds = np.unique(np.concatenate(seeds)) if seeds else np.array([], np.int64)
         seeds = seeds[seeds >= 0]
         if len(seeds) == 0:  # the joint's segments lie outside the volume: start at the nearest voxel
-            d_c, _ = joint_distances(centres, skeleton, leaf_tip=leaf_tip)
+            d_c = owned_distances(centres, skeleton, leaf_tip=leaf_tip)
             seeds = np.array([d_c[:, j].argmin()])
         dist = dijkstra(graph, directed=False, indices=seeds, min_only=True)
         D[:, j] = dist[vnode] + offset
 
     unreached = ~np.isfinite(D).any(1)
     if unreached.any():
-        D[unreached] = joint_distances(V[unreached], skeleton, leaf_tip=leaf_tip)[0]
+        D[unreached] = owned_distances(V[unreached], skeleton, leaf_tip=leaf_tip)
     diag = float(np.linalg.norm(V.max(0) - V.min(0)))
     d = np.maximum(D / diag, 1e-6)
     W = np.where(np.isfinite(d), (1.0 / ((1 - alpha) * d + alpha * d * d)) ** 2, 0.0)

@@ -302,7 +302,7 @@ def predict_weights(
     lat = shape_latents if shape_latents.dim() == 3 else shape_latents[None]
     lat = lat.to(dev, dt)
     joints, hops, mask = skeleton_tensors(skeleton, dev)
-    ctx = context_pos = p_pos = j_pos = None
+    ctx_index = context_pos = p_pos = j_pos = None
     if positions is not None:
         p_pos = torch.as_tensor(np.asarray(positions[0], np.float32))[None].to(dev, dt)
         j_pos = torch.as_tensor(np.asarray(positions[1], np.float32))[None].to(dev, dt)
@@ -311,8 +311,8 @@ def predict_weights(
                            f"{pts.shape[1]} and {joints.shape[1]}")  # fmt: skip
     V = pts.shape[1]
     if V > max_context:
-        ctx = torch.from_numpy(np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))).to(dev)
-        context_pos = None if p_pos is None else p_pos[:, ctx]
+        ctx_index = torch.from_numpy(np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))).to(dev)
+        context_pos = None if p_pos is None else p_pos[:, ctx_index]
     backbone = model.backbone if isinstance(model, SkinningPredictor) else model
     if (prior is not None) != backbone.config.prior:
         raise RigError("this skinning backbone " + ("needs the geometric prior (prior=)" if backbone.config.prior
@@ -328,11 +328,11 @@ def predict_weights(
     if isinstance(model, SkinningPredictor):
         pt = None if prompt_tokens is None else (prompt_tokens if prompt_tokens.dim() == 3 else prompt_tokens[None])
         w = model(
-            pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context_index=ctx, chunk=chunk,
-            point_pos=p_pos, context_pos=context_pos, joint_pos=j_pos, log=matched, prior=d,
+            pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context_index=ctx_index,
+            chunk=chunk, point_pos=p_pos, context_pos=context_pos, joint_pos=j_pos, log=matched, prior=d,
         )  # fmt: skip
     else:
-        w = model(pts, joints.to(dt), hops, mask, lat, context_index=ctx, chunk=chunk, log=matched, prior=d)
+        w = model(pts, joints.to(dt), hops, mask, lat, context_index=ctx_index, chunk=chunk, log=matched, prior=d)
     w = w[0].float().cpu().numpy()
     log_w, w = (w, np.exp(w)) if matched else (None, w)
     if prune > 0:
