@@ -368,3 +368,58 @@ def test_pointer_sharpness_is_the_lowest_cd_that_does_not_over_generate_more():
     assert best_sharpness(rows[1:]) == 4.0  # without the unsharpened row there is nothing to hold it to
     assert best_sharpness([row(1.0, 3.9, 25.0), row(3.0, 2.2, 12.5, failures=1)]) == 1.0  # failures count first
     assert best_sharpness([row(1.0, 2.0, 0.0, follow=50.0), row(2.0, 2.0, 0.0, follow=80.0)]) == 2.0  # ties: following
+
+
+def test_pointer_expert_stops_at_the_true_count_once_the_drawing_is_covered_and_past_the_ratio_anyway(
+    tmp_path, frozen_parts
+):
+    from dataclasses import replace as copy_with
+    from functools import partial
+
+    from viprig.models.decode_options import DecodeOptions
+    from viprig.models.sketch_pointer import PHASE_BOUNDARY, PointerState
+    from viprig.prompts.positions import view_positions
+    from viprig.tokenizer import EOS, NUM_BINS
+    from viprig.train.skeleton_pointer import SkeletonPointerJob, build, prompted, rollout_example
+
+    _, bb, vis = frozen_parts
+    base = SkeletonAdaptersJob(train=tiny_train(2), backbone=str(bb), visual=str(vis), out=str(tmp_path / "gen"))
+    base.model.num_queries, base.model.resampler_depth, base.model.read_size = 4, 1, 3
+    samples = fake_samples(3)
+    train_adapters(base, samples, prompt_fn=fake_prompts)
+    job = SkeletonPointerJob(generator=str(tmp_path / "gen"), visual=str(vis), hidden=4)
+    gen, visual = build(job)  # a fresh pointer adds exactly 0: the decode is the generator's whatever is drawn
+
+    def relabelled(p, ratio: float) -> int:
+        """Rollouts without and with the stop rule: the same decode, EOS exactly at the boundaries with at least
+        ``ratio`` times the true joints out, or the true count and nothing drawn left uncovered."""
+        n = p.sample.skeleton.num_joints
+        plain = rollout_example(p, gen, job)
+        stop = rollout_example(p, gen, replace(job, expert_stop_ratio=ratio))
+        boundaries = np.flatnonzero(plain.inputs.phase == PHASE_BOUNDARY)  # the i-th has i joints out
+        covered = plain.inputs.glob[boundaries, 2] == 0  # no uncovered share
+        late = boundaries[[i >= ratio * n or (i >= n and c) for i, c in enumerate(covered)]]
+        assert (stop.target[late] == EOS).all()
+        keep = np.setdiff1d(np.arange(len(plain.target)), late)
+        assert torch.equal(stop.target[keep], plain.target[keep])
+        return len(late)
+
+    checked = 0
+    for p in prompted(samples, gen, visual, 0):
+        n = p.sample.skeleton.num_joints
+        state = p.fresh()
+        opts = DecodeOptions(max_joints=min(2 * n + 4, 128))  # the rollouts' options
+        gen.generate_tokens(p.latents, p.prompt, opts, project=partial(view_positions, p.view),
+                            prompt_image=p.pixels, pointer=state)  # fmt: skip
+        if len(state.joints) < 2 * n:
+            continue
+        # the drawing as prompted (hardly covered by a random generator): stop past 1.5x the true count, or at the
+        # true count where nothing drawn is left uncovered
+        checked += relabelled(p, 1.5)
+        # a drawing of the first two decoded joints, covered once they are out: stop at the true count
+        drawn = np.array(state.joints[:2]) * 2 / NUM_BINS - 1
+        p = copy_with(p, state=PointerState(drawn, np.array([[0, 1]]), np.tile([0.0, 0.0, 1.0], (2, 1))))
+        late = relabelled(p, 100.0)
+        assert late >= n  # every boundary from the n-th on (2n joints or more out) was covered
+        checked += late
+    assert checked  # some rollout ran past the true count, so the relabelling was exercised

@@ -32,7 +32,7 @@ from ..models.skeleton_backbone import next_token_loss
 from ..models.skeleton_generator import SkeletonGenerator
 from ..models.sketch_guidance import SketchGuide
 from ..models.sketch_pointer import PointerInputs, PointerState, collate
-from ..tokenizer import PAD, GrammarState, SkeletonTokenizer
+from ..tokenizer import EOS, PAD, GrammarState, SkeletonTokenizer
 from .common import default_view, image_tensor, load_synth, sample_seed
 from .loop import seed_everything_for_job
 from .skeleton import point_features
@@ -72,6 +72,12 @@ class SkeletonPointerJob:
             claims by the distance across the view alone, which is all the pointer can see.
         rollout_sharpness: the pointer sharpness the rollouts decode with (1: as trained, as shipped), so DAgger
             visits the states a sharpened pointer reaches; a round at 3 over-generated more (docs/RESULTS.md).
+        expert_stop_ratio: None (as shipped), or the expert asks for ``EOS`` at every joint boundary once the rollout
+            has as many joints as the true rig and every drawn joint is covered (as the pointer sees it,
+            `PointerState.cover`), and once it has ``expert_stop_ratio`` times as many whatever the coverage.
+            Without it the expert stops only when every true joint is claimed, so a joint the pointer keeps placing
+            a little off is asked for again and again, and the rollouts teach the pointer never to stop. Stopping
+            at the true count with drawn joints left uncovered taught it to stop early (docs/RESULTS.md).
         seed: seeds data order and prompts.
     """
 
@@ -94,6 +100,7 @@ class SkeletonPointerJob:
     expert_claim_bins: float = 4.2
     expert_claim_depth: float | None = None
     rollout_sharpness: float = 1.0
+    expert_stop_ratio: float | None = None
     seed: int = 0
 
 
@@ -204,9 +211,13 @@ def rollout_example(p: _Prompted, gen: SkeletonGenerator, job: SkeletonPointerJo
 
     def observe(net: torch.Tensor, tok: int) -> None:
         mask = torch.from_numpy(grammar.mask().copy())
-        best = (net + torch.from_numpy(expert.log_potential())).masked_fill(~mask, float("-inf")).argmax()
+        best = int((net + torch.from_numpy(expert.log_potential())).masked_fill(~mask, float("-inf")).argmax())
+        if job.expert_stop_ratio is not None and grammar.at_joint_boundary and mask[EOS]:
+            n = len(state.joints)
+            if n >= job.expert_stop_ratio * sk.num_joints or (n >= sk.num_joints and (state.cover >= 0.5).all()):
+                best = EOS
         logps.append(torch.log_softmax(net, -1).half())
-        targets.append(int(best))
+        targets.append(best)
         rows.append(state.inputs())
         expert.step(tok)
         grammar.step(tok)
