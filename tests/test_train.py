@@ -387,7 +387,7 @@ def test_pointer_expert_stops_at_the_true_count_once_the_drawing_is_covered_and_
     base.model.num_queries, base.model.resampler_depth, base.model.read_size = 4, 1, 3
     samples = fake_samples(3)
     train_adapters(base, samples, prompt_fn=fake_prompts)
-    job = SkeletonPointerJob(generator=str(tmp_path / "gen"), visual=str(vis), hidden=4)
+    job = SkeletonPointerJob(generator=str(tmp_path / "gen"), visual=str(vis), hidden=4, expert_stop_ratio=None)
     gen, visual = build(job)  # a fresh pointer adds exactly 0: the decode is the generator's whatever is drawn
 
     def relabelled(p, ratio: float) -> int:

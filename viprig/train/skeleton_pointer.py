@@ -69,11 +69,11 @@ class SkeletonPointerJob:
             claim it for the expert (4.2: the guide's 6 σ, as shipped); a joint placed a little off that claims
             nothing is asked for again.
         expert_claim_depth: the depth spread (bins) that test uses (None: ``expert_sigma_depth``); a large one
-            claims by the distance across the view alone, which is all the pointer can see.
-        rollout_sharpness: the pointer sharpness the rollouts decode with (1: as trained, as shipped), so DAgger
-            visits the states a sharpened pointer reaches; a round at 3 over-generated more (docs/RESULTS.md).
-        expert_stop_ratio: None (as shipped), or the expert asks for ``EOS`` at every joint boundary once the rollout
-            has as many joints as the true rig and every drawn joint is covered (as the pointer sees it,
+            (100, as shipped) claims by the distance across the view alone, which is all the pointer can see.
+        rollout_sharpness: the pointer sharpness the rollouts decode with (3, as shipped: the decoding sharpness),
+            so DAgger visits the states a sharpened pointer reaches.
+        expert_stop_ratio: None, or (1.25, as shipped) the expert asks for ``EOS`` at every joint boundary once the
+            rollout has as many joints as the true rig and every drawn joint is covered (as the pointer sees it,
             `PointerState.cover`), and once it has ``expert_stop_ratio`` times as many whatever the coverage.
             Without it the expert stops only when every true joint is claimed, so a joint the pointer keeps placing
             a little off is asked for again and again, and the rollouts teach the pointer never to stop. Stopping
@@ -98,9 +98,9 @@ class SkeletonPointerJob:
     partial_share: float = 0.0
     rollout_share: float = 0.0
     expert_claim_bins: float = 4.2
-    expert_claim_depth: float | None = None
-    rollout_sharpness: float = 1.0
-    expert_stop_ratio: float | None = None
+    expert_claim_depth: float | None = 100.0
+    rollout_sharpness: float = 3.0
+    expert_stop_ratio: float | None = 1.25
     seed: int = 0
 
 
