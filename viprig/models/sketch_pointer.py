@@ -101,6 +101,11 @@ class PointerState:
     def num_candidates(self) -> int:
         return len(self.mu)
 
+    @property
+    def uncovered(self) -> np.ndarray:
+        """(N,) bool: drawn joints no decoded joint covers yet (soft cover below one half)."""
+        return self.cover < 0.5
+
     def step(self, token: int) -> None:
         """Consume the next token."""
         t = int(token)
@@ -144,11 +149,12 @@ class PointerState:
             at = np.array(self.joints)[self.owner]  # (N, 3)
             mu, ray = at[:, axis], np.zeros(N)
             idx = np.clip(np.rint(mu), 0, NUM_BINS - 1).astype(np.int64)
-            open_ = np.array([float(any(self.cover[j] < 0.5 for j in self.adj[k])) for k in range(N)])
+            unc = self.uncovered
+            open_ = np.array([float(any(unc[j] for j in self.adj[k])) for k in range(N)])
             feats[:, 0], feats[:, 2], feats[:, 6], feats[:, 7] = self.cover, open_, self.tip, self.cover_3d
             if self.unit:
                 feats[:, 4] = np.linalg.norm(at[:, : len(self.unit)] - np.array(self.unit, np.float64), axis=1) / 8.0
-            glob[:] = [1.0, axis / 3.0, float((self.cover < 0.5).mean()), 1.0 - float(self.cover.min()), 0.0,
+            glob[:] = [1.0, axis / 3.0, float(unc.mean()), 1.0 - float(self.cover.min()), 0.0,
                        min(len(self.joints) / N, 2.0), 1.0]  # fmt: skip
             return phase, feats, glob, idx, mu, ray
         mu, ray = self.mu[:, axis], np.abs(self.rays[:, axis])
@@ -173,8 +179,9 @@ class PointerState:
         feats[:, 5] = ray
         feats[:, 6] = self.tip
         feats[:, 7] = self.cover_3d
-        open_near = float(any(self.cover[j] < 0.5 for k in np.flatnonzero(nearest) for j in self.adj[k]))
-        glob[:] = [float(has_anchor), axis / 3.0, float((self.cover < 0.5).mean()), 1.0 - float(self.cover.min()),
+        unc = self.uncovered
+        open_near = float(any(unc[j] for k in np.flatnonzero(nearest) for j in self.adj[k]))
+        glob[:] = [float(has_anchor), axis / 3.0, float(unc.mean()), 1.0 - float(self.cover.min()),
                    open_near, min(len(self.joints) / N, 2.0), 0.0]  # fmt: skip
         return phase, feats, glob, idx, mu, ray
 

@@ -74,7 +74,7 @@ class SkeletonPointerJob:
             so DAgger visits the states a sharpened pointer reaches.
         expert_stop_ratio: None, or (1.25, as shipped) the expert asks for ``EOS`` at every joint boundary once the
             rollout has as many joints as the true rig and every drawn joint is covered (as the pointer sees it,
-            `PointerState.cover`), and once it has ``expert_stop_ratio`` times as many whatever the coverage.
+            `PointerState.uncovered`), and once it has ``expert_stop_ratio`` times as many whatever the coverage.
             Without it the expert stops only when every true joint is claimed, so a joint the pointer keeps placing
             a little off is asked for again and again, and the rollouts teach the pointer never to stop. Stopping
             at the true count with drawn joints left uncovered taught it to stop early (docs/RESULTS.md).
@@ -214,7 +214,7 @@ def rollout_example(p: _Prompted, gen: SkeletonGenerator, job: SkeletonPointerJo
         best = int((net + torch.from_numpy(expert.log_potential())).masked_fill(~mask, float("-inf")).argmax())
         if job.expert_stop_ratio is not None and grammar.at_joint_boundary and mask[EOS]:
             n = len(state.joints)
-            if n >= job.expert_stop_ratio * sk.num_joints or (n >= sk.num_joints and (state.cover >= 0.5).all()):
+            if n >= job.expert_stop_ratio * sk.num_joints or (n >= sk.num_joints and not state.uncovered.any()):
                 best = EOS
         logps.append(torch.log_softmax(net, -1).half())
         targets.append(best)
