@@ -124,7 +124,7 @@ def run_skeleton(args, splits) -> None:
         if not methods:
             raise SystemExit(f"no skeleton row matches --only {args.only}")
     tables = _with_kinds(sk, methods, splits)
-    section = "skeleton, real rigs" if args.real_only else "skeleton"
+    section = args.record_as or ("skeleton, real rigs" if args.real_only else "skeleton")
     if args.only:
         record_rows(section, tables)
     else:
@@ -151,8 +151,9 @@ def run_prompt_path(args) -> None:
         riggers[f"ViP-Rig {Path(folder).name}"] = Rigger(skeleton_model=load_skeleton_model(folder),
                                                          visual_encoder=base.visual_encoder)  # fmt: skip
     cases = synth_cases("val", args.n_val)
-    record("skeleton, prompt path", {"SynthRig val": pp.table(pp.evaluate(riggers, cases, "val"))}, notes=args.note)
-    if base.skinning_model is not None and base.visual_encoder is not None:  # stage 2, the learned path alone
+    section = args.record_as or "skeleton, prompt path"
+    record(section, {"SynthRig val": pp.table(pp.evaluate(riggers, cases, "val"))}, notes=args.note)
+    if args.record_as is None and base.skinning_model is not None and base.visual_encoder is not None:  # stage 2 alone
         from tqdm import tqdm
 
         from ..synth import generate_character, split_seeds
@@ -265,6 +266,11 @@ def main(argv: list[str] | None = None) -> None:
         "'skeleton, partial drawings'; SynthRig test, zero-shot and the 21 artist rigs)",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="--partial: seed of the drop modes")
+    p.add_argument(
+        "--record-as", default=None, metavar="SECTION",
+        help="skeleton / prompt-path: record under this section instead of the command's own, leaving that one "
+        "as it is (e.g. the fusion variants retrained under another recipe); prompt-path then skips stage 2",
+    )  # fmt: skip
     p.add_argument(
         "--only", action="append", default=[],
         help="skeleton: re-measure only the rows whose name contains this, keeping the section's other rows",

@@ -20,12 +20,15 @@ from pathlib import Path
 import numpy as np
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
-# RESULTS.md's order; "skeleton ablations" keeps an earlier run whose ablation weights were not kept
+# RESULTS.md's order; "skeleton ablations" keeps an earlier run whose ablation weights were not kept, the "fresh
+# recipe" ones the same variants retrained on characters the backbone never saw (issue 18, item 6)
 SECTIONS = (
     "skeleton",
     "skeleton, real rigs",
     "skeleton, prompt path",
     "skeleton ablations",
+    "skeleton ablations, fresh recipe",
+    "skeleton ablations, fresh recipe: prompt path",
     "skeleton, partial drawings",
     "skinning",
     "skinning, real rigs",
