@@ -171,6 +171,29 @@ def test_the_end_waits_for_every_drawn_joint():
     assert g.log_potential()[EOS] == pytest.approx(np.log(1e-5))  # 2 × drawn reached: the decoder may stop
 
 
+def test_a_completing_guide_steps_aside_once_the_drawing_is_placed():
+    """``complete``: the same potentials while drawn joints are left, none at all (the decoder's choice) after."""
+    p = dequantize(np.array([[100, 100, 128], [100, 160, 128]]))
+    plain, completing = _guide(p, [[0, 1]]), _guide(p, [[0, 1]], complete=True)
+    for g in (plain, completing):
+        g.step(BOS)
+    for b in (100, 100, 128, 100, 160, 128):  # both drawn joints, chained
+        np.testing.assert_array_equal(plain.log_potential(), completing.log_potential())
+        plain.step(b)
+        completing.step(b)
+    assert plain.claimed.all() and completing.claimed.all()
+    after = plain.log_potential()
+    assert after[EOS] == 0.0 and after[:NUM_BINS].max() == pytest.approx(np.log(1e-5 / NUM_BINS))
+    np.testing.assert_array_equal(completing.log_potential(), 0.0)  # an undrawn joint costs nothing now
+    for b in (100, 200, 128):  # a joint the drawing leaves out, chained on
+        completing.step(b)
+        np.testing.assert_array_equal(completing.log_potential(), 0.0)
+    completing.step(BRANCH)  # a BRANCH parent still resolves onto a decoded joint, as the tokenizer does
+    lp = completing.log_potential()
+    assert int(np.argmax(lp[:NUM_BINS])) == 100 and lp[:NUM_BINS].min() < -10
+    assert len(completing.joints) == 3 and completing.owner == [0, 1, None]
+
+
 @pytest.mark.exact
 def test_backbone_with_guidance_is_the_bare_backbone_under_the_guide():
     """The bench's "nothing learned" row: with a prompt it decodes token for token as the backbone alone."""

@@ -60,6 +60,9 @@ class PipelineConfig:
         guide_sigma_uv: the guide's candidate spread across the view, in bins.
         guide_sigma_depth: its spread along the view ray, in bins.
         guide_eps: the mass it leaves to everything the drawing does not ask for.
+        guide_completes: once every drawn joint is placed, the guide steps aside and the learned decoder decides
+            whether to add joints the drawing leaves out or stop (`SketchGuide` ``complete``); off, the drawing
+            is the whole rig.
         max_joints: decoding stops there (above every rig we know of: SynthRig ≤ 92, the artist rigs ≤ 51).
         level_match: with a painting, put each painted vertex's entropy in its level's band
             (`viprig.models.level_match`; nothing learned).
@@ -71,6 +74,7 @@ class PipelineConfig:
     guide_sigma_uv: float = 0.5
     guide_sigma_depth: float = 1.0
     guide_eps: float = 1e-5
+    guide_completes: bool = False
     max_joints: int = 128
     level_match: bool = True
     level_bands: tuple[tuple[float, float], ...] = LEVEL_BANDS
@@ -178,7 +182,8 @@ class Rigger:
             from .sketch import lifted_drawing
 
             drawing = lifted_drawing(mesh, sketch, buffers=buffers)  # lifted once for the guide and the pointer
-            opts = {"sigma_uv": c.guide_sigma_uv, "sigma_depth": c.guide_sigma_depth, "eps": c.guide_eps}
+            opts = {"sigma_uv": c.guide_sigma_uv, "sigma_depth": c.guide_sigma_depth, "eps": c.guide_eps,
+                    "complete": c.guide_completes}  # fmt: skip
             guide = SketchGuide(*drawing, **opts) if guided else None
             pointer = PointerState(*drawing) if model.pointer is not None else None
         progress(0.2, "encoding the shape")

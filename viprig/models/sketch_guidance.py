@@ -21,6 +21,10 @@ product of experts with the model:
 A completed joint claims its most likely candidate when it lies within ``claim_chi2`` (squared Mahalanobis
 distance) of it; a joint the sketch does not explain claims nothing. ε keeps every grammatical token
 possible, so the decoder can still add a joint the drawing hides or stop short of one it cannot place.
+
+With ``complete``, the guide steps aside once every drawn joint is claimed: what comes next (more joints, or
+``EOS``) is the decoder's own choice, so a learned decoder can complete what a partial drawing leaves out. Without
+it, every joint past the drawing costs ``log ε`` (the drawing is the whole rig).
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ class SketchGuide:
         claim_chi2: largest squared Mahalanobis distance at which a joint claims a candidate.
         claim_sigma_depth: the depth spread that distance is measured with (None: ``sigma_depth``); a large one
             claims by the distance across the view alone.
+        complete: once every drawn joint is claimed, leave the joints and the end to the decoder.
     """
 
     def __init__(
@@ -67,6 +72,7 @@ class SketchGuide:
         stray: float = 0.1,
         claim_chi2: float = 36.0,
         claim_sigma_depth: float | None = None,
+        complete: bool = False,
     ) -> None:
         pts = np.asarray(points, np.float64).reshape(-1, 3)
         d = np.asarray(directions, np.float64).reshape(-1, 3)
@@ -91,6 +97,7 @@ class SketchGuide:
             self.adj[a].add(int(b))
             self.adj[b].add(int(a))
         self.eps, self.stray, self.claim_chi2 = float(eps), float(stray), float(claim_chi2)
+        self.complete = bool(complete)
         self.claimed = np.zeros(N, bool)
         self.joints: list[np.ndarray] = []  # bins of the decoded joints
         self.owner: list[int | None] = []  # candidate each decoded joint claimed
@@ -183,8 +190,8 @@ class SketchGuide:
     def log_potential(self) -> np.ndarray:
         """(vocab,) float32 log φ of every token as the next one (0 where the guide has no say)."""
         out = np.zeros(VOCAB_SIZE, np.float64)
-        if self.phase in ("start", "done"):
-            return out.astype(np.float32)
+        if self.phase in ("start", "done") or (self.complete and self.phase != "parent" and self.claimed.all()):
+            return out.astype(np.float32)  # a BRANCH parent stays on the decoded joints, as the tokenizer resolves it
         if self.phase == "boundary":
             self._start_joint(self.parent)
             self.phase = "next"
