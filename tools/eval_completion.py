@@ -9,7 +9,7 @@ Usage (from the repository root):
 
 Prints one JSON line per drop mode (``full``: the whole rig drawn), each method's mean CD-J2J (percent),
 prompt-following, over-generated share and joint-count ratio; ``lift-bins`` is the lift with its joints snapped to
-the tokenizer's bin centres, what any token decode can at best place. Val characters only: never the test splits.
+the nearest bin centres, what any token decode can at best place. Val characters only: never the test splits.
 """
 
 from __future__ import annotations
@@ -25,12 +25,13 @@ FIELDS = ("j2j", "follow", "over", "joints", "failures")
 
 
 def snapped(skeleton):
-    """``skeleton`` with every joint moved to the centre of its token bin."""
+    """``skeleton`` with every joint moved to the nearest bin centre (`dequantize`'s points)."""
+    from viprig.models.sketch_guidance import to_bin_space
     from viprig.skeleton import Skeleton
     from viprig.tokenizer import NUM_BINS, dequantize
 
-    bins = np.clip(np.round((skeleton.joints + 1) / 2 * NUM_BINS - 0.5), 0, NUM_BINS - 1).astype(int)
-    return Skeleton(dequantize(bins).astype(np.float32), skeleton.parents, skeleton.names)
+    bins = np.clip(np.rint(to_bin_space(skeleton.joints)), 0, NUM_BINS - 1).astype(np.int64)
+    return Skeleton(dequantize(bins), skeleton.parents, skeleton.names)
 
 
 def methods(pointer: str | None) -> dict:

@@ -268,8 +268,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0, help="--partial: seed of the drop modes")
     p.add_argument(
         "--record-as", default=None, metavar="SECTION",
-        help="skeleton / prompt-path: record under this section instead of the command's own, leaving that one "
-        "as it is (e.g. the fusion variants retrained under another recipe); prompt-path then skips stage 2",
+        help="skeleton (also with --partial) / prompt-path: record under this section instead of the command's own, "
+        "leaving that one as it is (e.g. the fusion variants retrained under another recipe); prompt-path then skips "
+        "stage 2",
     )  # fmt: skip
     p.add_argument(
         "--only", action="append", default=[],

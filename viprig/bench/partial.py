@@ -238,7 +238,7 @@ def run_partial(args, splits: dict[str, list[Case]]) -> None:
     without the guide, on partial drawings of every split; recorded as the section `SECTION`.
 
     Args:
-        args: the bench's arguments (``weights``, ``seed``, ``note``, ``n_test``, ``n_zeroshot``).
+        args: the bench's arguments (``weights``, ``seed``, ``note``, ``n_test``, ``n_zeroshot``, ``record_as``).
         splits: ``{split name: cases}``, the real rigs evaluation only.
     """
     from .. import load
@@ -267,4 +267,4 @@ def run_partial(args, splits: dict[str, list[Case]]) -> None:
         "lift's in the same mode (below 1: closer to the full rig than the drawing alone).",
         *args.note,
     ]
-    record(SECTION, tables, notes=notes)
+    record(args.record_as or SECTION, tables, notes=notes)
