@@ -96,3 +96,17 @@ def test_time_on_a_5k_vertex_mesh(fn):
 def test_inside_out_winding_gives_the_same_weights(fn):
     V, F = tube(n_rings=21, n_sides=12)
     np.testing.assert_allclose(fn(V, F[:, ::-1], TWO_BONES), fn(V, F, TWO_BONES), atol=1e-4)
+
+
+def test_visibility_is_blocked_by_a_wall_but_not_by_the_vertex_own_faces():
+    from viprig.baselines.bone_heat import _visibility
+
+    # vertex 0 at x = 1 in a small triangle of its own; a large wall at x = 0.5 between it and the bone on x = 0
+    V = np.array([[1, 0, 0], [1, 0.1, 0], [1, 0, 0.1],
+                  [0.5, -1, -1], [0.5, 1, -1], [0.5, 0, 1]], dtype=np.float64)  # fmt: skip
+    own, wall = np.array([[0, 1, 2]]), np.array([[3, 4, 5]])
+    origin, rows = np.zeros((1, 3)), np.array([0])
+    assert _visibility(V, own, origin, rows).tolist() == [True]  # its own face at t = 1 never blocks
+    assert _visibility(V, np.concatenate([own, wall]), origin, rows).tolist() == [False]
+    behind = np.array([[1.5, 0, 0]])  # the bone on the far side: the wall is no longer in between
+    assert _visibility(V, np.concatenate([own, wall]), behind, rows).tolist() == [True]
