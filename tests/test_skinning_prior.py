@@ -177,6 +177,64 @@ def test_cached_prior_is_the_prior_of_exactly_its_input(tmp_path):
     assert len(list(tmp_path.glob("*.npy"))) == 2
 
 
+def test_heat_prior_alone_is_floored_bone_heat():
+    from viprig.baselines import bone_heat_weights, prior_weights, skinning_prior
+    from viprig.baselines.priors import HEAT_FLOOR
+
+    mesh, sk = _capsule_rig()
+    d = skinning_prior(mesh.vertices, mesh.faces, sk, "heat")
+    w = bone_heat_weights(mesh.vertices, mesh.faces, sk).astype(np.float64)
+    assert (d >= 0).all() and np.all(d[w == 1.0] == 0)
+    # the backbone's bias at init, −d / σ, is ln(w + floor) up to a constant per vertex: its softmax is bone heat
+    want = (w + HEAT_FLOOR) / (w + HEAT_FLOOR).sum(1, keepdims=True)
+    np.testing.assert_allclose(prior_weights(d, SIGMA), want, rtol=0, atol=1e-6)  # prior_weights is float32
+    with pytest.raises(ValueError, match="unknown prior kind"):
+        skinning_prior(mesh.vertices, mesh.faces, sk, "voxels")
+
+
+def test_prior_kind_is_checked_keys_the_cache_and_reaches_the_rigger(tmp_path):
+    from viprig.baselines import skinning_prior
+    from viprig.pipeline import Rigger, _shape_latents
+    from viprig.train.skin_data import cached_prior, prior_tag
+
+    with pytest.raises(ValueError, match="prior_kind"):
+        SkinningBackboneConfig(prior_kind="voxels")
+    assert prior_tag("geodesic") == "geodesic_prior/v1"  # the geodesic caches written before kinds existed stay valid
+    s = fake_samples(1)[0]
+    heat, geo = cached_prior(tmp_path, "heat")(s), cached_prior(tmp_path)(s)
+    assert len(list(tmp_path.glob("*.npy"))) == 2  # one file per kind
+    np.testing.assert_array_equal(heat, skinning_prior(s.mesh.vertices, s.mesh.faces, s.skeleton, "heat"))
+    assert not np.allclose(heat, geo)
+    mesh, sk = _capsule_rig()
+    _, on = backbones()
+    on.config.prior_kind = "heat"
+    v, n = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.vertex_normals, np.float32)
+    with torch.no_grad():
+        lat = _shape_latents(on, mesh)[0]
+    rigger = Rigger(skinning_model=on)
+    want = predict_weights(on, v, n, sk, lat, prior=skinning_prior(v, mesh.faces, sk, "heat"),
+                           prune=rigger.config.skin_prune)  # fmt: skip
+    np.testing.assert_allclose(rigger.predict_skinning(mesh, sk), want, atol=1e-6, rtol=0)
+
+
+def test_gamma_calibration_scans_restores_and_keeps_the_lowest_l1():
+    from viprig.baselines import bone_heat_weights
+    from viprig.bench.cases import Case
+    from viprig.train.skin_temperature import best_factor, temperature_table
+
+    rows = [{"factor": 1.0, "l1": 0.6}, {"factor": 0.5, "l1": 0.55}, {"factor": 0.25, "l1": 0.55}]
+    assert best_factor(rows) == 0.5  # a tie goes to the larger factor: the trained γ changed least
+    mesh, sk = _capsule_rig()
+    net, _ = backbones()  # without the prior, so the network's term is all there is and γ must show
+    case = Case("capsule", mesh, sk, bone_heat_weights(mesh.vertices, mesh.faces, sk), [sk], 0, kind="humanoid")
+    g0 = float(net.gamma.detach())
+    table = temperature_table(net, [case], [1.0, 0.05])
+    assert [r["factor"] for r in table] == [1.0, 0.05] and set(table[0]["per_kind"]) == {"humanoid"}
+    assert math.isclose(table[1]["gamma"], 0.05 * g0, rel_tol=1e-6)
+    assert float(net.gamma.detach()) == g0  # restored
+    assert table[0]["l1"] != table[1]["l1"]  # the factor reaches the head
+
+
 def test_real_example_count_is_the_fraction():
     from viprig.train.common import real_example_count
 

@@ -246,11 +246,11 @@ class Rigger:
         predictor = model if isinstance(model, SkinningPredictor) else None
         backbone = predictor.backbone if predictor is not None else model
         prior = None
-        if backbone.config.prior:  # the shipped backbone has none
-            from .baselines.geodesic_prior import geodesic_prior
+        if backbone.config.prior:
+            from .baselines import skinning_prior
 
             progress(0.2, "geometric prior")
-            prior = geodesic_prior(vertices, np.asarray(mesh.faces), skeleton)
+            prior = skinning_prior(vertices, np.asarray(mesh.faces), skeleton, backbone.config.prior_kind)
         progress(0.3, "encoding the shape")
         with torch.inference_mode():
             latents = _shape_latents(backbone, mesh)

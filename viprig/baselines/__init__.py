@@ -7,5 +7,6 @@ its children; a leaf owns its point), rows summing to 1.
 from .bone_heat import bone_heat_weights
 from .geodesic_prior import geodesic_prior, prior_weights
 from .gvb import gvb_weights
+from .priors import PRIOR_KINDS, skinning_prior
 
-__all__ = ["bone_heat_weights", "geodesic_prior", "gvb_weights", "prior_weights"]
+__all__ = ["PRIOR_KINDS", "bone_heat_weights", "geodesic_prior", "gvb_weights", "prior_weights", "skinning_prior"]

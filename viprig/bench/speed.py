@@ -70,7 +70,7 @@ def run_speed(args) -> None:
     import trimesh
 
     from .. import load
-    from ..baselines import bone_heat_weights, geodesic_prior, gvb_weights
+    from ..baselines import PRIOR_KINDS, bone_heat_weights, gvb_weights, skinning_prior
     from ..mesh import prepare_mesh
     from ..models.sampling import surface_features
     from ..prompts import rigidity_prompt, skeleton_prompt
@@ -126,9 +126,10 @@ def run_speed(args) -> None:
         painting = rigidity_prompt(mesh20k, rigger.predict_skinning(mesh20k, skel60), view)
         t = _median_time(lambda: rigger.predict_skinning(mesh20k, skel60, painting, view), 3)
         rows.append([f"skinning {len(mesh20k.vertices):,} vertices × 60 joints with a rigidity painting", t, ""])
-    # the prior alone (issue 19), whether or not the shipped backbone uses it: what it would add to a skinning call
-    t_prior = _median_time(lambda: geodesic_prior(mesh20k.vertices, mesh20k.faces, skel60), 3)
-    rows.append([f"geometric prior alone, {len(mesh20k.vertices):,} vertices × 60 joints", t_prior, ""])
+    # each prior alone (issue 19), whether or not the shipped backbone uses it: what it would add to a skinning call
+    for kind in PRIOR_KINDS:
+        t_prior = _median_time(lambda k=kind: skinning_prior(mesh20k.vertices, mesh20k.faces, skel60, k), 3)
+        rows.append([f"{kind} prior alone, {len(mesh20k.vertices):,} vertices × 60 joints", t_prior, ""])
     t_bh = _median_time(lambda: bone_heat_weights(sphere.vertices, sphere.faces, skel60), 1)
     t_gvb = _median_time(lambda: gvb_weights(sphere.vertices, sphere.faces, skel60), 1)
     rows += [

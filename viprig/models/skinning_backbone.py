@@ -11,9 +11,10 @@ Two streams are encoded independently and then exchange context:
   updated joints;
 - **head**: ``w_ij = softmax_j(γ · cos(f_P,i, f_J,j))`` with ``γ = |scale| + 1e-9``; with ``prior=True``
   (issue 19, as UniRig biases its softmax with a voxel-geodesic prior) ``w_ij = softmax_j(γ · cos − s · d_ij)``,
-  ``d`` the `viprig.baselines.geodesic_prior` distances (clamped at ``prior_limit``) and ``s = exp(log_s)``
-  learnable from ``1 / prior_sigma``: at init the bias alone is the "prior alone" baseline's logits, and the
-  network learns the residual of what the geometry already says.
+  ``d`` the distances of the prior named by ``prior_kind`` (`viprig.baselines.skinning_prior`: volumetric
+  geodesic, or bone heat written as a distance; clamped at ``prior_limit``) and ``s = exp(log_s)`` learnable
+  from ``1 / prior_sigma``: at init the bias alone is the "prior alone" baseline's logits, and the network
+  learns the residual of what the geometry already says.
 
 Weight convention (glTF/Blender, DESIGN §3): joint j's weight is the influence of j's own
 transform, so j owns the bone from j to its children and a leaf owns the tip beyond it. The 6-D
@@ -74,6 +75,8 @@ class SkinningBackboneConfig:
             bias starts as the prior-alone softmax).
         prior_limit: distances are clamped to ``[0, prior_limit]`` (the prior's own ``limit``: beyond it a
             distance only says "far").
+        prior_kind: which prior's distances the caller passes (`viprig.baselines.PRIOR_KINDS`: ``"geodesic"``,
+            or ``"heat"``, bone heat as a distance); the model only records it, so the caller computes the same.
     """
 
     shape: ShapeEncoderConfig = field(default_factory=ShapeEncoderConfig)
@@ -91,6 +94,11 @@ class SkinningBackboneConfig:
     prior: bool = False
     prior_sigma: float = 0.003
     prior_limit: float = 0.3
+    prior_kind: str = "geodesic"
+
+    def __post_init__(self) -> None:
+        if self.prior_kind not in ("geodesic", "heat"):  # `viprig.baselines.PRIOR_KINDS`; models import no baselines
+            raise ValueError(f"prior_kind must be 'geodesic' or 'heat'; got {self.prior_kind!r}")
 
 
 @dataclass

@@ -284,8 +284,8 @@ def predict_weights(
         levels: (V,) painted rigidity level of each vertex (-1 none; hidden vertices already given theirs by
             `spread_levels`): when given, level matching puts each vertex's entropy in its level's band of
             ``level_bands`` after ``prune`` (`viprig.models.level_match`; nothing learned).
-        prior: (V, J) `viprig.baselines.geodesic_prior` distances of the vertices, for a backbone with
-            ``config.prior`` (required there, refused elsewhere).
+        prior: (V, J) `viprig.baselines.skinning_prior` distances of the vertices (of the backbone's
+            ``config.prior_kind``), for a backbone with ``config.prior`` (required there, refused elsewhere).
 
     Returns:
         (V, J) float32 weights, rows summing to 1.

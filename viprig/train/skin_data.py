@@ -28,25 +28,30 @@ def _arrays(sample) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(verts), np.asarray(faces)
 
 
-def cached_prior(cache: str | Path | None) -> Callable:
-    """``sample -> (V, J)`` `geodesic_prior` distances with default settings, cached as ``cache/HASH.npy``.
+def prior_tag(kind: str = "geodesic") -> str:
+    """The name and version of a prior kind's definition: it keys the cache and stamps cached features."""
+    return f"{'geodesic_prior' if kind == 'geodesic' else kind + '_prior'}/v1"
 
-    The hash covers the vertices, faces, joints and parents exactly, so a cached file is the prior of
-    exactly that input (``cache=None``: no cache).
+
+def cached_prior(cache: str | Path | None, kind: str = "geodesic") -> Callable:
+    """``sample -> (V, J)`` `viprig.baselines.skinning_prior` distances of ``kind``, cached as ``cache/HASH.npy``.
+
+    The hash covers the prior's `prior_tag` and the vertices, faces, joints and parents exactly, so a cached file
+    is the prior of exactly that input (``cache=None``: no cache).
     """
-    from ..baselines.geodesic_prior import geodesic_prior
+    from ..baselines import skinning_prior
 
     def prior(sample) -> np.ndarray:
         verts, faces = _arrays(sample)
         sk = sample.skeleton
-        h = hashlib.sha1(b"geodesic_prior/v1")
+        h = hashlib.sha1(prior_tag(kind).encode())
         for a in (verts.astype(np.float64), faces.astype(np.int64), sk.joints.astype(np.float64),
                   np.asarray(sk.parents, np.int64)):  # fmt: skip
             h.update(np.ascontiguousarray(a).tobytes())
         path = None if cache is None else Path(cache) / f"{h.hexdigest()}.npy"
         if path is not None and path.is_file():
             return np.load(path)
-        d = geodesic_prior(verts, faces, sk)
+        d = skinning_prior(verts, faces, sk, kind)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             np.save(path, d)

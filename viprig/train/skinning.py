@@ -23,8 +23,9 @@ padded per batch with a mask.
 of real artist rigs (`viprig.real_rigs`, ``split="train"``, blended models only) to every epoch; each real
 example is its own `viprig.real_rigs.augment` of a rig, seeded by the example (a fresh augmentation per use
 within an epoch), made when its batch is. With ``model.prior`` every example carries the
-`viprig.baselines.geodesic_prior` distances of its vertices, computed on the whole mesh and sliced with the
-subset, so training sees exactly what `predict_weights` gets; SynthRig's (mesh, skeleton) pairs are computed
+`viprig.baselines.skinning_prior` distances (of ``model.prior_kind``) of its vertices, computed on the whole
+mesh and sliced with the subset, so training sees exactly what `predict_weights` gets; SynthRig's (mesh,
+skeleton) pairs are computed
 once and cached on disk under ``out/prior-cache`` (keyed by a hash of the inputs), a real example's on use.
 
 Both job configs live here; their defaults are the shipped recipe (``configs/skinning-backbone.json`` and
@@ -259,7 +260,8 @@ def init_backbone(backbone: SkinningBackbone, directory: str) -> None:
     else:
         src = load_pretrained(SkinningBackbone, directory)
     cfg = backbone.config
-    same = replace(src.config, prior=cfg.prior, prior_sigma=cfg.prior_sigma, prior_limit=cfg.prior_limit)
+    same = replace(src.config, prior=cfg.prior, prior_sigma=cfg.prior_sigma, prior_limit=cfg.prior_limit,
+                   prior_kind=cfg.prior_kind)  # fmt: skip
     if same != cfg:
         raise ValueError(f"init_from {directory}: its backbone is {src.config}, this one {cfg}")
     missing, unexpected = backbone.load_state_dict(src.state_dict(), strict=False)
@@ -305,12 +307,13 @@ def train_backbone(
         backbone.shape_encoder.requires_grad_(False)
         with torch.no_grad():
             latents = _batched(backbone.encode_shape, surface)  # (S, L, D), frozen: computed once
-    prior = cached_prior(Path(job.out) / "prior-cache") if job.model.prior else None
+    kind = job.model.prior_kind
+    prior = cached_prior(Path(job.out) / "prior-cache", kind) if job.model.prior else None
     ex = SkinExamples(samples, job.num_points, job.subsets_per_sample, job.train.seed, prior=prior)
     n_real = real_example_count(len(ex), job.real_fraction)
     if n_real and real is None:
         real = train_rigs(job.real_root, rigid=False)
-    real_prior = cached_prior(None) if prior is not None else None  # each real example is a new augmentation
+    real_prior = cached_prior(None, kind) if prior is not None else None  # each real example is a new augmentation
     reals = RealExamples(real or [], n_real, job.num_points, n_surf, job.train.seed, len(ex), real_prior)
 
     def synth_example(i: int) -> dict[str, np.ndarray]:

@@ -37,7 +37,7 @@ from .common import (
 )
 from .loop import Dist, init_distributed, seed_everything_for_job
 from .rigidity_prompts import default_rigidity_prompts, sharpen_rows
-from .skin_data import cached_prior
+from .skin_data import cached_prior, prior_tag
 from .skinning import PromptFn, SkinExamples, SkinningAdaptersJob
 
 REPAINT_TARGETS = ("truth", "current")
@@ -197,9 +197,10 @@ def train_adapters(
         real = train_rigs(job.real_root, rigid=False)
     if n_real:
         samples = [*samples, *augmented_rigs(real or [], n_real, job.train.seed, n_synth)]
-    prior = cached_prior(Path(job.out) / "prior-cache") if backbone.config.prior else None
+    kind = backbone.config.prior_kind
+    prior = cached_prior(Path(job.out) / "prior-cache", kind) if backbone.config.prior else None
     # only what a run adds enters the stamp, so a SynthRig-only run without the prior keeps its old cache
-    extra = {"prior": "geodesic_prior/v1"} if prior is not None else {}
+    extra = {"prior": prior_tag(kind)} if prior is not None else {}
     if n_real:
         extra["real"] = {"root": str(job.real_root), "rigs": len(real), "count": n_real}
     stamp = feature_stamp(job, len(samples), points=N, repaints=R, format=3, **extra)
