@@ -110,3 +110,17 @@ def test_visibility_is_blocked_by_a_wall_but_not_by_the_vertex_own_faces():
     assert _visibility(V, np.concatenate([own, wall]), origin, rows).tolist() == [False]
     behind = np.array([[1.5, 0, 0]])  # the bone on the far side: the wall is no longer in between
     assert _visibility(V, np.concatenate([own, wall]), behind, rows).tolist() == [True]
+
+
+def test_bone_heat_welds_a_seam_split_mesh_back_to_the_modelled_surface():
+    V, F = tube()
+    # split every vertex of the faces on one side (x > 0), as an exporter does along a UV seam or hard edge
+    side = V[F].mean(1)[:, 0] > 0
+    copies = np.unique(F[side])
+    twin_of = {int(v): len(V) + k for k, v in enumerate(copies)}
+    V2 = np.concatenate([V, V[copies]])
+    F2 = F.copy()
+    F2[side] = np.vectorize(twin_of.get)(F[side])
+    W, W2 = bone_heat_weights(V, F, TWO_BONES), bone_heat_weights(V2, F2, TWO_BONES)
+    np.testing.assert_allclose(W2[: len(V)], W, atol=1e-6)
+    np.testing.assert_allclose(W2[len(V) :], W[copies], atol=1e-6)  # each twin gets its original's weights

@@ -186,12 +186,34 @@ def bone_heat_weights(vertices: np.ndarray, faces: np.ndarray, skeleton, *, leaf
     Raises:
         RigError: when the mesh has no faces.
     """
+    V, F = mesh_arrays(vertices, faces, "Bone heat")
+    if skeleton.num_joints == 1:
+        return np.ones((len(V), 1), np.float32)
+    Vw, Fw, twin = welded(V, F)
+    return _bone_heat(Vw, Fw, skeleton, leaf_tip)[twin]
+
+
+def welded(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The mesh with vertices at exactly the same position merged, faces that collapse dropped.
+
+    Exported game meshes split every vertex on a UV seam or hard edge (28-83 % of the 21 shared rigs' vertices
+    are such twins): split, the Laplacian does not diffuse across the seam and a twin's faces block the
+    visibility ray of the vertex beside it. Welded, bone heat sees the surface the artist modelled.
+
+    Returns:
+        welded vertices (W, 3), faces (F', 3) into them, and (V,) the welded index of every input vertex.
+    """
+    Vw, twin = np.unique(V, axis=0, return_inverse=True)
+    Fw = twin.reshape(-1)[F]
+    keep = (Fw[:, 0] != Fw[:, 1]) & (Fw[:, 1] != Fw[:, 2]) & (Fw[:, 2] != Fw[:, 0])
+    return Vw, Fw[keep], twin.reshape(-1)
+
+
+def _bone_heat(V: np.ndarray, F: np.ndarray, skeleton, leaf_tip: float) -> np.ndarray:
+    """`bone_heat_weights` of a welded mesh (float64 (V, 3), int64 (F, 3))."""
     import robust_laplacian
 
-    V, F = mesh_arrays(vertices, faces, "Bone heat")
     J = skeleton.num_joints
-    if J == 1:
-        return np.ones((len(V), 1), np.float32)
     a, b, owner = joint_segments(skeleton, leaf_tip=leaf_tip)
     d_seg, t = segment_projection(V, a, b)  # (V, S)
     dist, seg = _nearest_owned(d_seg, owner, J)  # (V, J), as `joint_distances`
