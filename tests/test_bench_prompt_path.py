@@ -92,3 +92,11 @@ def test_skinning_counterfactual_scores_three_prompts_and_tabulates_the_gap():
     assert row["matching"] != row["other style"]  # the painting reaches the weights
     t = pp.skinning_table([row, row])
     assert t["rows"][0][-1] == 2 and t["rows"][0][4] == pytest.approx(row["other style"] - row["matching"])
+
+
+def test_stage_goes_with_prompt_path_only():
+    from viprig.bench.__main__ import main
+
+    for argv in (["skinning", "--stage", "2"], ["prompt-path", "--stage", "3"]):
+        with pytest.raises(SystemExit):
+            main(argv)

@@ -146,14 +146,17 @@ def run_prompt_path(args) -> None:
     from .cases import synth_cases
 
     base = load(args.weights)
-    riggers = {"ViP-Rig (shipped)": base}
-    for folder in _folders(args.generator, "skeleton-generator"):
-        riggers[f"ViP-Rig {Path(folder).name}"] = Rigger(skeleton_model=load_skeleton_model(folder),
-                                                         visual_encoder=base.visual_encoder)  # fmt: skip
-    cases = synth_cases("val", args.n_val)
-    section = args.record_as or "skeleton, prompt path"
-    record(section, {"SynthRig val": pp.table(pp.evaluate(riggers, cases, "val"))}, notes=args.note)
-    if args.record_as is None and base.skinning_model is not None and base.visual_encoder is not None:  # stage 2 alone
+    if args.stage != 2:
+        riggers = {"ViP-Rig (shipped)": base}
+        for folder in _folders(args.generator, "skeleton-generator"):
+            riggers[f"ViP-Rig {Path(folder).name}"] = Rigger(skeleton_model=load_skeleton_model(folder),
+                                                             visual_encoder=base.visual_encoder)  # fmt: skip
+        cases = synth_cases("val", args.n_val)
+        section = args.record_as or "skeleton, prompt path"
+        record(section, {"SynthRig val": pp.table(pp.evaluate(riggers, cases, "val"))}, notes=args.note)
+    if args.stage == 1 or args.record_as is not None:
+        return
+    if base.skinning_model is not None and base.visual_encoder is not None:  # stage 2 alone
         from tqdm import tqdm
 
         from ..synth import generate_character, split_seeds
@@ -165,7 +168,8 @@ def run_prompt_path(args) -> None:
             "The shipped skinning predictor with level matching off (the learned prompt path alone): each val "
             "character's rig, L1 to weight style 0 under its own painting, another style's, and none."
         )
-        record("skinning, prompt path", {"SynthRig val": pp.skinning_table(rows)}, notes=[note])
+        record("skinning, prompt path", {"SynthRig val": pp.skinning_table(rows)},
+               notes=[note, *(args.note if args.stage == 2 else [])])  # fmt: skip
 
 
 def run_skinning(args, splits) -> None:
@@ -273,12 +277,19 @@ def main(argv: list[str] | None = None) -> None:
         "stage 2",
     )  # fmt: skip
     p.add_argument(
+        "--stage", type=int, choices=[1, 2], default=None,
+        help="prompt-path: only this stage's counterfactuals (sections 'skeleton, prompt path' / 'skinning, prompt "
+        "path'; default both)",
+    )  # fmt: skip
+    p.add_argument(
         "--only", action="append", default=[],
         help="skeleton: re-measure only the rows whose name contains this, keeping the section's other rows",
     )  # fmt: skip
     args = p.parse_args(argv)
     if args.real_only and args.section not in ("skeleton", "skinning"):
         p.error("--real-only records its own section and goes with 'skeleton' or 'skinning' only")
+    if args.stage is not None and args.section != "prompt-path":
+        p.error("--stage goes with 'prompt-path' only")
     if args.partial and (args.section != "skeleton" or args.only):
         p.error("--partial records its own section and goes with 'skeleton' only, without --only")
     import torch
