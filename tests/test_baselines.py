@@ -124,3 +124,15 @@ def test_bone_heat_welds_a_seam_split_mesh_back_to_the_modelled_surface():
     W, W2 = bone_heat_weights(V, F, TWO_BONES), bone_heat_weights(V2, F2, TWO_BONES)
     np.testing.assert_allclose(W2[: len(V)], W, atol=1e-6)
     np.testing.assert_allclose(W2[len(V) :], W[copies], atol=1e-6)  # each twin gets its original's weights
+
+
+def test_bone_heat_of_a_large_mesh_is_solved_on_clusters_and_stays_close(monkeypatch):
+    import viprig.baselines.bone_heat as bh
+
+    V, F = tube()
+    full = bone_heat_weights(V, F, TWO_BONES)
+    monkeypatch.setattr(bh, "MAX_SOLVE_VERTICES", len(V) // 3)
+    coarse = bone_heat_weights(V, F, TWO_BONES)
+    np.testing.assert_allclose(coarse.sum(1), 1, atol=1e-5)
+    assert len(np.unique(coarse, axis=0)) <= len(V) // 3 + 1  # one weight row per cluster
+    assert np.abs(coarse - full).sum(1).mean() < 0.06  # a smooth field, sampled a third as densely (0.024)

@@ -160,3 +160,45 @@ def _flatten(loaded: trimesh.Scene | trimesh.Trimesh, name: str) -> trimesh.Trim
         fs.append(f + offset)
         offset += len(v)
     return trimesh.Trimesh(np.concatenate(vs), np.concatenate(fs), process=False, validate=False)
+
+
+def cluster_vertices(
+    V: np.ndarray, F: np.ndarray, target: int, *, offset: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertex-clustering decimation that keeps a subset of the original vertices.
+
+    Vertices are binned on a grid (shifted by ``offset`` cells) whose cell size is bisected so that about
+    ``target`` cells are occupied; each cell keeps the vertex nearest its vertices' mean, faces are remapped,
+    and faces that collapse or repeat are dropped. Thin parts may lose faces, as any decimation does.
+
+    Args:
+        V: (V, 3) float64 positions; F: (F, 3) int64 faces.
+        target: about how many vertices to keep.
+        offset: (3,) grid shift in cells (default 0).
+
+    Returns:
+        kept (K,) original indices of the kept vertices in ascending order, cell (V,) the index into ``kept`` of
+        every vertex's representative, and the remapped faces (F', 3) into ``kept``.
+    """
+    offset = np.zeros(3) if offset is None else offset
+    lo, hi = np.log(1e-4), np.log(1.0)
+    for _ in range(20):  # bisect the cell size (log scale) for the target vertex count
+        h = np.exp(0.5 * (lo + hi))
+        _, cell = np.unique(np.floor(V / h + offset).astype(np.int64), axis=0, return_inverse=True)
+        n = int(cell.max()) + 1
+        lo, hi = (np.log(h), hi) if n > target else (lo, np.log(h))
+    cell = cell.reshape(-1)
+    mean = np.zeros((n, 3))
+    np.add.at(mean, cell, V)
+    mean /= np.bincount(cell, minlength=n)[:, None]
+    d = np.linalg.norm(V - mean[cell], axis=1)
+    order = np.lexsort((np.arange(len(V)), d, cell))  # per cell, nearest first; ties by index (deterministic)
+    first = np.ones(len(V), bool)
+    first[1:] = cell[order][1:] != cell[order][:-1]
+    rep = order[first]  # the representative original vertex of each cell, cells in ascending order
+    kept = np.sort(rep)  # kept vertices stay in their original order
+    where = np.searchsorted(kept, rep)[cell]  # (V,) each vertex's representative, as an index into kept
+    Fnew = where[F]
+    Fnew = Fnew[(Fnew[:, 0] != Fnew[:, 1]) & (Fnew[:, 1] != Fnew[:, 2]) & (Fnew[:, 0] != Fnew[:, 2])]
+    _, first_face = np.unique(np.sort(Fnew, axis=1), axis=0, return_index=True)
+    return kept, where, Fnew[np.sort(first_face)]

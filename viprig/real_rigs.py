@@ -27,7 +27,7 @@ import numpy as np
 import trimesh
 
 from .errors import RigError
-from .mesh import prepare_mesh
+from .mesh import cluster_vertices, prepare_mesh
 from .rig_io import finish_weights
 from .skeleton import Skeleton
 
@@ -289,27 +289,7 @@ def decimate(rig: RealRig, seed: int, *, keep: float = 0.5) -> RealRig:
     if len(V) < 200 or keep >= 1.0:
         return rig
     offset = np.random.default_rng([seed, 104]).uniform(0.0, 1.0, size=3)
-    target = max(int(keep * len(V)), 50)
-    lo, hi = np.log(1e-4), np.log(1.0)
-    for _ in range(20):  # bisect the cell size (log scale) for the target vertex count
-        h = np.exp(0.5 * (lo + hi))
-        _, cell = np.unique(np.floor(V / h + offset).astype(np.int64), axis=0, return_inverse=True)
-        n = int(cell.max()) + 1
-        lo, hi = (np.log(h), hi) if n > target else (lo, np.log(h))
-    cell = cell.reshape(-1)
-    mean = np.zeros((n, 3))
-    np.add.at(mean, cell, V)
-    mean /= np.bincount(cell, minlength=n)[:, None]
-    d = np.linalg.norm(V - mean[cell], axis=1)
-    order = np.lexsort((np.arange(len(V)), d, cell))  # per cell, nearest first; ties by index (deterministic)
-    first = np.ones(len(V), bool)
-    first[1:] = cell[order][1:] != cell[order][:-1]
-    rep = order[first]  # the representative original vertex of each cell, cells in ascending order
-    kept = np.sort(rep)  # kept vertices stay in their original order
-    Fnew = np.searchsorted(kept, rep)[cell[F]]
-    Fnew = Fnew[(Fnew[:, 0] != Fnew[:, 1]) & (Fnew[:, 1] != Fnew[:, 2]) & (Fnew[:, 0] != Fnew[:, 2])]
-    _, first_face = np.unique(np.sort(Fnew, axis=1), axis=0, return_index=True)
-    Fnew = Fnew[np.sort(first_face)]
+    kept, _, Fnew = cluster_vertices(V, F, max(int(keep * len(V)), 50), offset=offset)
     if len(Fnew) == 0:
         return rig
     return _rebuilt(rig, V[kept], rig.skeleton.joints.astype(np.float64), faces=Fnew, weights=rig.weights[kept])

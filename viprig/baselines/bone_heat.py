@@ -27,11 +27,16 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from ..errors import RigError
+from ..mesh import cluster_vertices
 
 NEAREST_TIE = 1.0001  # Pinocchio: joints within this factor of the nearest are candidates
 VISIBLE_TIE = 1.00001
 CONE_COS = 0.5  # 60° normal cone
 BLIND_STRENGTH = 1e-3
+PROJECTION_BLOCK = 16384  # vertices per block of the (vertices, segments) projections
+# Above this many (welded) vertices bone heat is solved on a vertex-clustered mesh and each vertex takes its
+# cluster representative's weights: SuperLU's factor of a 164k-vertex Laplacian holds 39M entries (~0.9 GB peak).
+MAX_SOLVE_VERTICES = 50_000
 
 
 def joint_segments(skeleton, *, leaf_tip: float = 0.25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -190,6 +195,9 @@ def bone_heat_weights(vertices: np.ndarray, faces: np.ndarray, skeleton, *, leaf
     if skeleton.num_joints == 1:
         return np.ones((len(V), 1), np.float32)
     Vw, Fw, twin = welded(V, F)
+    if len(Vw) > MAX_SOLVE_VERTICES:  # the direct solve's fill-in grows faster than V: solve on clusters
+        kept, rep, Fc = cluster_vertices(Vw, Fw, MAX_SOLVE_VERTICES)
+        return _bone_heat(Vw[kept], Fc, skeleton, leaf_tip)[rep[twin]]
     return _bone_heat(Vw, Fw, skeleton, leaf_tip)[twin]
 
 
@@ -215,15 +223,22 @@ def _bone_heat(V: np.ndarray, F: np.ndarray, skeleton, leaf_tip: float) -> np.nd
 
     J = skeleton.num_joints
     a, b, owner = joint_segments(skeleton, leaf_tip=leaf_tip)
-    d_seg, t = segment_projection(V, a, b)  # (V, S)
-    dist, seg = _nearest_owned(d_seg, owner, J)  # (V, J), as `joint_distances`
     normal, area = _vertex_normals(V, F)
-
-    # candidates: joints tied with the nearest (Pinocchio), tested on their nearest segment
-    cand = dist <= NEAREST_TIE * dist.min(1, keepdims=True)  # (V, J)
-    rows, cols = np.nonzero(cand)
-    s_c = seg[rows, cols]
-    origin = a[s_c] + t[rows, s_c][:, None] * (b - a)[s_c]  # (P, 3) the vertex's projection on the bone
+    # (V, J) distances, and the candidates (joints tied with the nearest, Pinocchio) with their projection on
+    # their nearest segment, in blocks of vertices: the (V, S) temporaries of a 164k-vertex mesh would be ~0.6 GB
+    dist, seg = np.empty((len(V), J)), np.empty((len(V), J), np.int64)
+    cand = np.empty((len(V), J), dtype=bool)
+    rows, cols, origin = [], [], []
+    for lo in range(0, len(V), PROJECTION_BLOCK):
+        blk = slice(lo, lo + PROJECTION_BLOCK)
+        d_seg, t = segment_projection(V[blk], a, b)  # (n, S)
+        dist[blk], seg[blk] = _nearest_owned(d_seg, owner, J)  # as `joint_distances`
+        cand[blk] = dist[blk] <= NEAREST_TIE * dist[blk].min(1, keepdims=True)
+        r, c = np.nonzero(cand[blk])
+        s_c = seg[blk][r, c]
+        rows.append(r + lo), cols.append(c)
+        origin.append(a[s_c] + t[r, s_c][:, None] * (b - a)[s_c])  # (P, 3)
+    rows, cols, origin = np.concatenate(rows), np.concatenate(cols), np.concatenate(origin)
     to_v = V[rows] - origin
     ok = (to_v * normal[rows]).sum(1) >= CONE_COS * np.linalg.norm(to_v, axis=1)  # normal cone
     visible = np.zeros_like(cand)
