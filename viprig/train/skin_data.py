@@ -28,9 +28,15 @@ def _arrays(sample) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(verts), np.asarray(faces)
 
 
+# the name and version of each prior kind's definition; a change of definition bumps its version. heat v2: bone heat
+# on the welded mesh with its own visibility rays (the same numbers on welded meshes such as SynthRig's and the npz
+# rigs', which v1 caches hold)
+PRIOR_TAGS = {"geodesic": "geodesic_prior/v1", "heat": "heat_prior/v2"}
+
+
 def prior_tag(kind: str = "geodesic") -> str:
     """The name and version of a prior kind's definition: it keys the cache and stamps cached features."""
-    return f"{'geodesic_prior' if kind == 'geodesic' else kind + '_prior'}/v1"
+    return PRIOR_TAGS[kind]
 
 
 def cached_prior(cache: str | Path | None, kind: str = "geodesic") -> Callable:
