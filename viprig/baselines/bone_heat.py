@@ -13,6 +13,11 @@ vertex to its projection on the joint's nearest segment stays outside the mesh
 (one embree ray per candidate pair, `_visibility`) and lies within 60° of the vertex normal (Pinocchio's cone test;
 normals are flipped for a mesh wound inside-out).
 
+The mesh is welded first (vertices at exactly the same position merged, `welded`): exported meshes split their
+vertices along UV seams and hard edges, which would cut the diffusion there. Above ``MAX_SOLVE_VERTICES`` welded
+vertices the system is solved on a vertex-clustered copy (`viprig.mesh.cluster_vertices`) to bound the factor's
+memory, and each vertex takes its cluster representative's weights.
+
 Fallbacks (ours, documented): without embree the ray test is skipped (normal cone only); a vertex
 that sees no joint gets a weak attachment (``1e-3 · H``) to its nearest joint, so components with
 no visible joint (separate accessories) keep the system non-singular; vertices in no face get
@@ -154,7 +159,8 @@ def _vertex_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def _visibility(V: np.ndarray, F: np.ndarray, origins: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """(P,) whether the segment from ``origins[p]`` to vertex ``rows[p]`` crosses the mesh; all True without embree.
+    """(P,) whether the segment from ``origins[p]`` to vertex ``rows[p]`` stays clear of the mesh (all True without
+    embree).
 
     One ray per (vertex, candidate bone) pair, from the vertex's projection on the bone to the vertex; a hit
     before the vertex blocks it unless the face hit is one of the vertex's own. libigl's ``bone_visible`` casts a
@@ -236,7 +242,8 @@ def _bone_heat(V: np.ndarray, F: np.ndarray, skeleton, leaf_tip: float) -> np.nd
         cand[blk] = dist[blk] <= NEAREST_TIE * dist[blk].min(1, keepdims=True)
         r, c = np.nonzero(cand[blk])
         s_c = seg[blk][r, c]
-        rows.append(r + lo), cols.append(c)
+        rows.append(r + lo)
+        cols.append(c)
         origin.append(a[s_c] + t[r, s_c][:, None] * (b - a)[s_c])  # (P, 3)
     rows, cols, origin = np.concatenate(rows), np.concatenate(cols), np.concatenate(origin)
     to_v = V[rows] - origin
