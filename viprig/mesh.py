@@ -162,6 +162,11 @@ def _flatten(loaded: trimesh.Scene | trimesh.Trimesh, name: str) -> trimesh.Trim
     return trimesh.Trimesh(np.concatenate(vs), np.concatenate(fs), process=False, validate=False)
 
 
+def drop_collapsed_faces(F: np.ndarray) -> np.ndarray:
+    """The (F, 3) faces whose three vertex indices differ (merging vertices collapses the others)."""
+    return F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
+
+
 def cluster_vertices(
     V: np.ndarray, F: np.ndarray, target: int, *, offset: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -198,7 +203,6 @@ def cluster_vertices(
     rep = order[first]  # the representative original vertex of each cell, cells in ascending order
     kept = np.sort(rep)  # kept vertices stay in their original order
     where = np.searchsorted(kept, rep)[cell]  # (V,) each vertex's representative, as an index into kept
-    Fnew = where[F]
-    Fnew = Fnew[(Fnew[:, 0] != Fnew[:, 1]) & (Fnew[:, 1] != Fnew[:, 2]) & (Fnew[:, 0] != Fnew[:, 2])]
+    Fnew = drop_collapsed_faces(where[F])
     _, first_face = np.unique(np.sort(Fnew, axis=1), axis=0, return_index=True)
     return kept, where, Fnew[np.sort(first_face)]

@@ -32,7 +32,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from ..errors import RigError
-from ..mesh import cluster_vertices
+from ..mesh import cluster_vertices, drop_collapsed_faces
 
 NEAREST_TIE = 1.0001  # Pinocchio: joints within this factor of the nearest are candidates
 VISIBLE_TIE = 1.00001
@@ -218,9 +218,8 @@ def welded(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
         welded vertices (W, 3), faces (F', 3) into them, and (V,) the welded index of every input vertex.
     """
     Vw, twin = np.unique(V, axis=0, return_inverse=True)
-    Fw = twin.reshape(-1)[F]
-    keep = (Fw[:, 0] != Fw[:, 1]) & (Fw[:, 1] != Fw[:, 2]) & (Fw[:, 2] != Fw[:, 0])
-    return Vw, Fw[keep], twin.reshape(-1)
+    twin = twin.reshape(-1)
+    return Vw, drop_collapsed_faces(twin[F]), twin
 
 
 def _bone_heat(V: np.ndarray, F: np.ndarray, skeleton, leaf_tip: float) -> np.ndarray:

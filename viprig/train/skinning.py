@@ -25,8 +25,8 @@ example is its own `viprig.real_rigs.augment` of a rig, seeded by the example (a
 within an epoch), made when its batch is. With ``model.prior`` every example carries the
 `viprig.baselines.skinning_prior` distances (of ``model.prior_kind``) of its vertices, computed on the whole
 mesh and sliced with the subset, so training sees exactly what `predict_weights` gets; SynthRig's (mesh,
-skeleton) pairs are computed
-once and cached on disk under ``out/prior-cache`` (keyed by a hash of the inputs), a real example's on use.
+skeleton) pairs are computed once and cached on disk under ``out/prior-cache`` (keyed by a hash of the inputs),
+a real example's on use.
 
 Both job configs live here; their defaults are the shipped recipe (``configs/skinning-backbone.json`` and
 ``configs/skinning-predictor.json``).
