@@ -217,6 +217,32 @@ def test_prior_kind_is_checked_keys_the_cache_and_reaches_the_rigger(tmp_path):
     np.testing.assert_allclose(rigger.predict_skinning(mesh, sk), want, atol=1e-6, rtol=0)
 
 
+def test_the_rigger_reuses_the_prior_while_the_mesh_and_skeleton_stay_the_same(monkeypatch):
+    import viprig.baselines
+    from viprig.pipeline import Rigger
+
+    calls = []
+    real = viprig.baselines.skinning_prior
+    monkeypatch.setattr(viprig.baselines, "skinning_prior", lambda *a: calls.append(1) or real(*a))
+    mesh, sk = _capsule_rig()
+    _, on = backbones()
+    rigger = Rigger(skinning_model=on)
+    first = rigger.predict_skinning(mesh, sk)
+    np.testing.assert_array_equal(rigger.predict_skinning(mesh, sk), first)  # a repaint: the same prior, reused
+    assert len(calls) == 1
+    kept = rigger._prior_memo[1]
+    moved = Skeleton(sk.joints + np.float32([0.0, 0.05, 0.0]), sk.parents)
+    rigger.predict_skinning(mesh, moved)  # another skeleton: computed again, and kept instead
+    assert len(calls) == 2
+    v = np.asarray(mesh.vertices, np.float32)
+    np.testing.assert_array_equal(rigger._prior_memo[1], real(v, np.asarray(mesh.faces), moved, "geodesic"))
+    assert not np.array_equal(rigger._prior_memo[1], kept)
+    on.config.prior_kind = "heat"  # the kind is part of the key
+    rigger.predict_skinning(mesh, moved)
+    assert len(calls) == 3
+    assert not rigger._prior_memo[1].flags.writeable  # nothing downstream can change the kept prior
+
+
 def test_gamma_calibration_scans_restores_and_keeps_the_lowest_l1():
     from viprig.baselines import bone_heat_weights
     from viprig.bench.cases import Case

@@ -99,6 +99,7 @@ class Rigger:
     visual_encoder: VisualEncoder | None = None
     config: PipelineConfig = field(default_factory=PipelineConfig)
     info: dict = field(default_factory=dict)
+    _prior_memo: tuple = field(default=(), init=False, repr=False, compare=False)
 
     @property
     def description(self) -> str:
@@ -247,10 +248,8 @@ class Rigger:
         backbone = predictor.backbone if predictor is not None else model
         prior = None
         if backbone.config.prior:
-            from .baselines import skinning_prior
-
             progress(0.2, "geometric prior")
-            prior = skinning_prior(vertices, np.asarray(mesh.faces), skeleton, backbone.config.prior_kind)
+            prior = self._prior(vertices, np.asarray(mesh.faces), skeleton, backbone.config.prior_kind)
         progress(0.3, "encoding the shape")
         with torch.inference_mode():
             latents = _shape_latents(backbone, mesh)
@@ -276,6 +275,19 @@ class Rigger:
         skeleton = self.generate_skeleton(mesh, prompt=skeleton_prompt, view=view, seed=seed)
         weights = self.predict_skinning(mesh, skeleton, prompt=rigidity_prompt, view=view)
         return Rig(mesh=mesh, skeleton=skeleton, weights=weights)
+
+    def _prior(self, vertices: np.ndarray, faces: np.ndarray, skeleton: Skeleton, kind: str) -> np.ndarray:
+        """`viprig.baselines.skinning_prior`, kept for the last mesh and skeleton: a repaint changes neither, and
+        the prior (bone heat) is half of a skinning call."""
+        from .baselines import skinning_prior
+        from .baselines.priors import prior_digest
+
+        key = prior_digest(kind, vertices, faces, skeleton)
+        if not self._prior_memo or self._prior_memo[0] != key:
+            prior = skinning_prior(vertices, faces, skeleton, kind)
+            prior.setflags(write=False)
+            self._prior_memo = (key, prior)  # one entry, swapped whole: a caller never sees another mesh's prior
+        return self._prior_memo[1]
 
     def _read(self, prompt, view: View | None, mesh: trimesh.Trimesh, kind: type, skeleton: Skeleton | None = None):
         """A prompt as ``kind`` (`SkeletonSketch` or `RigidityPaint`), and the render buffers of its view.

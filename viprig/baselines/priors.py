@@ -12,6 +12,8 @@ Two kinds, both deterministic and free of learned parameters:
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from .bone_heat import bone_heat_weights
@@ -55,3 +57,13 @@ def skinning_prior(vertices: np.ndarray, faces: np.ndarray, skeleton, kind: str 
     if kind == "heat":
         return heat_distances(bone_heat_weights(vertices, faces, skeleton))
     raise ValueError(f"unknown prior kind {kind!r}; expected one of {PRIOR_KINDS}")
+
+
+def prior_digest(tag: str, vertices: np.ndarray, faces: np.ndarray, skeleton) -> str:
+    """A hash of ``tag`` and a prior's whole input (vertices, faces, joints, parents, exactly): equal digests, equal
+    priors. The training caches name their files by it, the pipeline keys its last prior with it."""
+    h = hashlib.sha1(tag.encode())
+    for a in (np.asarray(vertices, np.float64), np.asarray(faces, np.int64), np.asarray(skeleton.joints, np.float64),
+              np.asarray(skeleton.parents, np.int64)):  # fmt: skip
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -115,7 +116,8 @@ def run_speed(args) -> None:
     skel60 = Skeleton(joints60, np.arange(60) - 1)
     mesh20k = _mesh_with_vertices(20000)
     if rigger.skinning_model is not None:
-        t = _median_time(lambda: rigger.predict_skinning(mesh20k, skel60), 5)
+        # a fresh Rigger (the same models) per call: the first call on a mesh and skeleton computes the prior
+        t = _median_time(lambda: replace(rigger).predict_skinning(mesh20k, skel60), 5)
         bb = getattr(rigger.skinning_model, "backbone", rigger.skinning_model)
         prior = " including the geometric prior" if bb.config.prior else ""
         rows.append(
@@ -124,8 +126,13 @@ def run_speed(args) -> None:
         # with a rigidity painting: E_vis, the prompt-view positions and (shipped) level matching come on top
         view = rigger.select_view(mesh20k, skel60)
         painting = rigidity_prompt(mesh20k, rigger.predict_skinning(mesh20k, skel60), view)
-        t = _median_time(lambda: rigger.predict_skinning(mesh20k, skel60, painting, view), 3)
+        t = _median_time(lambda: replace(rigger).predict_skinning(mesh20k, skel60, painting, view), 3)
         rows.append([f"skinning {len(mesh20k.vertices):,} vertices × 60 joints with a rigidity painting", t, ""])
+        t = _median_time(lambda: rigger.predict_skinning(mesh20k, skel60, painting, view), 3)
+        rows.append(
+            [f"skinning {len(mesh20k.vertices):,} vertices × 60 joints, a repaint", t, "the same mesh and skeleton: "
+             "the Rigger reuses their prior"]
+        )  # fmt: skip
     # each prior alone (issue 19), whether or not the shipped backbone uses it: what it would add to a skinning call
     for kind in PRIOR_KINDS:
         t_prior = _median_time(lambda k=kind: skinning_prior(mesh20k.vertices, mesh20k.faces, skel60, k), 3)
@@ -303,15 +310,16 @@ def _app_round_trip(rigger, repeats: int = 3) -> list[list]:
         path = f"{tmp}/mesh.glb"
         mesh.export(path)
         t0 = time.perf_counter()
-        s = Session.open(path, tmp, rigger=rigger)  # open_file
+        r = replace(rigger)  # a fresh Rigger (the same models): no prior kept from the run before
+        s = Session.open(path, tmp, rigger=r)  # open_file
         refresh(s)
         # generate: a person-like drawing of the character's skeleton on the skeleton pad
         layer = strokes_from_skeleton(ch.variants[0], s.canvas_view, perturb=0)
         pad = {"background": s.rendering(), "layers": [layer], "composite": s.rendering()}
-        skel = rigger.generate_skeleton(s.mesh, s.read_skeleton_pad(pad), s.view)
+        skel = r.generate_skeleton(s.mesh, s.read_skeleton_pad(pad), s.view)
         s.push(skel, "prompt")
         refresh(s, (True, False))
-        w = rigger.predict_skinning(s.mesh, s.skeleton, s.read_rigidity_pad(None), s.view)  # predict
+        w = r.predict_skinning(s.mesh, s.skeleton, s.read_rigidity_pad(None), s.view)  # predict
         s.set_weights(w)
         refresh(s, (False, False))
         s.export()  # export

@@ -7,7 +7,6 @@ arrays it was computed from, and a real example by (run seed, example index).
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -46,15 +45,12 @@ def cached_prior(cache: str | Path | None, kind: str = "geodesic") -> Callable:
     is the prior of exactly that input (``cache=None``: no cache).
     """
     from ..baselines import skinning_prior
+    from ..baselines.priors import prior_digest
 
     def prior(sample) -> np.ndarray:
         verts, faces = _arrays(sample)
         sk = sample.skeleton
-        h = hashlib.sha1(prior_tag(kind).encode())
-        for a in (verts.astype(np.float64), faces.astype(np.int64), sk.joints.astype(np.float64),
-                  np.asarray(sk.parents, np.int64)):  # fmt: skip
-            h.update(np.ascontiguousarray(a).tobytes())
-        path = None if cache is None else Path(cache) / f"{h.hexdigest()}.npy"
+        path = None if cache is None else Path(cache) / f"{prior_digest(prior_tag(kind), verts, faces, sk)}.npy"
         if path is not None and path.is_file():
             return np.load(path)
         d = skinning_prior(verts, faces, sk, kind)
