@@ -139,24 +139,25 @@ def test_kv_cache_matches_recompute(fusion):
         assert a == b
 
 
-@pytest.mark.exact
-def test_decoding_step_is_exactly_the_generic_cached_path():
-    # `SkeletonBackbone.run` takes one new position with caches through `Block.stepper`: the same bits as the
-    # blocks' forward with the same caches, step after step and past the caches' first growth (64)
+@pytest.mark.parametrize("dtype, tol", [(torch.float64, 1e-12), (torch.float32, 2e-5)])
+def test_decoding_step_matches_the_generic_cached_path(dtype, tol):
+    # `SkeletonBackbone.run` takes one new position with caches through `Block.stepper` (fused, pre-transposed
+    # products): the blocks' forward with the same caches to float rounding, step after step and past the caches'
+    # first growth (64)
     torch.manual_seed(0)
-    bb = SkeletonBackbone(tiny_backbone_config()).eval()
+    bb = SkeletonBackbone(tiny_backbone_config()).eval().to(dtype)
     with torch.no_grad():
         for p in bb.parameters():  # LayerNorm starts at 1 / 0: make every weight count
             p.normal_(0, 0.3)
         lean, generic = [{} for _ in bb.blocks], [{} for _ in bb.blocks]
-        prefix = torch.randn(1, 17, 32)
-        assert torch.equal(bb.run(prefix, caches=lean), bb.run(prefix, caches=generic))
+        prefix = torch.randn(1, 17, 32, dtype=dtype)
+        assert torch.equal(bb.run(prefix, caches=lean), bb.run(prefix, caches=generic))  # no step: the same path
         for _ in range(60):
-            x = torch.randn(1, 1, 32)
+            x = torch.randn(1, 1, 32, dtype=dtype)
             h = x
             for block, cache in zip(bb.blocks, generic):
                 h = block(h, causal=True, cache=cache)
-            assert torch.equal(bb.run(x, caches=lean), bb.norm(h))
+            torch.testing.assert_close(bb.run(x, caches=lean), bb.norm(h), rtol=tol, atol=tol)
 
 
 @pytest.mark.exact

@@ -118,27 +118,34 @@ class Block(nn.Module):
     def stepper(self) -> Callable[[torch.Tensor, dict], torch.Tensor]:
         """``step(x, cache)``: ``forward(x, causal=True, cache=cache)`` of a self-attention block for one new position.
 
-        Decoding runs every layer once per token on a (B, 1, D) input, where nn.Module calls and attribute lookups
-        took about a fifth of the skeleton backbone's decoding time on CPU. The step binds the weights once (call this
-        once per decode) and calls the same kernels on the same values in the same order, so the numbers are the
-        same; the one query sees every cached key, so there is no mask, and its key and value go into the cache in
-        one copy.
+        Decoding runs every layer once per token on a (B, 1, D) input: a handful of one-row products, where nn.Module
+        calls, attribute lookups and per-call overhead dominate on CPU. The step binds the weights once (call this once
+        per decode), the query, key and value projections as one pre-transposed (D, 3D) matrix and the others
+        pre-transposed too, which makes a 60-joint decode about a sixth faster. The one query sees every cached key,
+        so there is no mask, and its key and value go into the cache in one copy. The products are summed in another
+        order than ``forward``'s, so the numbers agree to float rounding, not to the bit.
         """
         assert self.context_norm is None, "the decoding step is the self-attention block's"
         n1, attn, (n2, up, act, down) = self.norm, self.attn, self.ff.net
-        heads, approximate = attn.heads, act.approximate
+        heads, approximate, D = attn.heads, act.approximate, n1.normalized_shape[0]
         ln1 = n1.normalized_shape, n1.weight, n1.bias, n1.eps
         ln2 = n2.normalized_shape, n2.weight, n2.bias, n2.eps
-        (wq, bq), (wkv, bkv), (wo, bo) = ((m.weight, m.bias) for m in (attn.to_q, attn.to_kv, attn.to_out))
-        (wu, bu), (wd, bd) = (up.weight, up.bias), (down.weight, down.bias)
+        w_qkv = torch.cat([attn.to_q.weight, attn.to_kv.weight]).t().contiguous()  # (D, 3D)
+        b_qkv = None if attn.to_q.bias is None else torch.cat([attn.to_q.bias, attn.to_kv.bias])
+        (wo, bo), (wu, bu), (wd, bd) = ((m.weight.t().contiguous(), m.bias) for m in (attn.to_out, up, down))
+
+        def linear(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:  # (B, i) @ (i, o)
+            return torch.mm(h, w) if b is None else torch.addmm(b, h, w)
 
         def step(x: torch.Tensor, cache: dict) -> torch.Tensor:  # (B, 1, D) -> (B, 1, D)
-            B, N, D = x.shape
-            h = F.layer_norm(x, *ln1)
-            q = F.linear(h, wq, bq).view(B, N, heads, -1).transpose(1, 2)  # (B, H, N, d)
-            k, v = _append_to_cache(cache, F.linear(h, wkv, bkv).view(B, N, 2, heads, -1).permute(2, 0, 3, 1, 4))
-            x = x + F.linear(F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, N, D), wo, bo)
-            return x + F.linear(F.gelu(F.linear(F.layer_norm(x, *ln2), wu, bu), approximate=approximate), wd, bd)
+            B = x.shape[0]
+            qkv = linear(F.layer_norm(x, *ln1).view(B, D), w_qkv, b_qkv)  # (B, 3D)
+            q = qkv[:, :D].view(B, 1, heads, -1).transpose(1, 2)  # (B, H, 1, d)
+            k, v = _append_to_cache(cache, qkv[:, D:].view(B, 1, 2, heads, -1).permute(2, 0, 3, 1, 4))
+            a = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, D)
+            x = x + linear(a, wo, bo).view(B, 1, D)
+            u = F.gelu(linear(F.layer_norm(x, *ln2).view(B, D), wu, bu), approximate=approximate)
+            return x + linear(u, wd, bd).view(B, 1, D)
 
         return step
 
