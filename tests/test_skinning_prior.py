@@ -235,7 +235,8 @@ def test_the_rigger_reuses_the_prior_while_the_mesh_and_skeleton_stay_the_same(m
     rigger.predict_skinning(mesh, moved)  # another skeleton: computed again, and kept instead
     assert len(calls) == 2
     v = np.asarray(mesh.vertices, np.float32)
-    np.testing.assert_array_equal(rigger._prior_memo[1], real(v, np.asarray(mesh.faces), moved, "geodesic"))
+    want = np.asarray(real(v, np.asarray(mesh.faces), moved, "geodesic"), np.float32)  # kept as the network reads it
+    np.testing.assert_array_equal(rigger._prior_memo[1], want)
     assert not np.array_equal(rigger._prior_memo[1], kept)
     on.config.prior_kind = "heat"  # the kind is part of the key
     rigger.predict_skinning(mesh, moved)

@@ -284,7 +284,7 @@ class Rigger:
 
         key = prior_digest(kind, vertices, faces, skeleton)
         if not self._prior_memo or self._prior_memo[0] != key:
-            prior = skinning_prior(vertices, faces, skeleton, kind)
+            prior = np.asarray(skinning_prior(vertices, faces, skeleton, kind), np.float32)  # what the network reads
             prior.setflags(write=False)
             self._prior_memo = (key, prior)  # one entry, swapped whole: a caller never sees another mesh's prior
         return self._prior_memo[1]

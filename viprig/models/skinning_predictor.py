@@ -321,7 +321,7 @@ def predict_weights(
     if prior is not None:
         if np.shape(prior) != (V, joints.shape[1]):
             raise RigError(f"prior has shape {np.shape(prior)}; expected {(V, joints.shape[1])}")
-        d = torch.as_tensor(np.asarray(prior, np.float32))[None].to(dev, dt)  # (1, V, J)
+        d = torch.from_numpy(np.array(prior, np.float32))[None].to(dev, dt)  # (1, V, J), a copy: the caller may keep it
     matched = levels is not None
     if matched and len(levels) != V:
         raise RigError(f"level matching needs the painted level of each of the {V} vertices; got {len(levels)}")
