@@ -205,6 +205,29 @@ def skinning_prl(
     }
 
 
+def strongest_joint_agreement(pred_w: np.ndarray, gt_w: np.ndarray) -> float:
+    """Share of a mesh's vertices whose strongest predicted joint is the ground truth's (the rows `skinning_prl`
+    scores). A temperature or level matching never changes it; only a prediction that moves a boundary does.
+
+    Args:
+        pred_w: (V, J) predicted weights.
+        gt_w: (V, J) ground-truth weights.
+
+    Returns:
+        A fraction in [0, 1] (ties go to the lower joint index, as ``argmax``).
+
+    Raises:
+        RigError: for mismatched shapes, non-finite values, or no valid ground-truth row.
+    """
+    w, q = _weights(pred_w, "pred_w"), _weights(gt_w, "gt_w")
+    if w.shape != q.shape:
+        raise RigError(f"pred_w and gt_w must have the same shape; got {w.shape} and {q.shape}.")
+    keep = np.abs(q.sum(axis=1) - 1.0) < GT_ROW_SUM_TOLERANCE
+    if not keep.any():
+        raise RigError("No ground-truth vertex has weights summing to 1; normalize gt_w rows first.")
+    return float((w[keep].argmax(1) == q[keep].argmax(1)).mean())
+
+
 # ----------------------------------------------------------------------------- aggregation
 
 

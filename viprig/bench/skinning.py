@@ -14,21 +14,25 @@ from .cases import Case, by_kind
 from .cases import kind_table as cases_kind_table
 
 Method = Callable[[Case], np.ndarray]
+OWNER_COLUMN = "strongest joint = GT"  # `metrics.strongest_joint_agreement`, a fraction
 
 
 def kind_table(results: dict[str, dict]) -> dict:
-    """Rows per (kind, method) from `evaluate`'s ``by_kind``: precision, recall, L1."""
-    return cases_kind_table(results, {"precision": "precision", "recall": "recall", "l1": "L1"})
+    """Rows per (kind, method) from `evaluate`'s ``by_kind``: precision, recall, L1, strongest joint."""
+    return cases_kind_table(results, {"precision": "precision", "recall": "recall", "l1": "L1", "owner": OWNER_COLUMN})
 
 
 def evaluate(methods: dict[str, Method], cases: list[Case], desc: str) -> dict[str, dict]:
-    """Precision / recall / L1 of every method on every case (failures counted), and per kind (``by_kind``)."""
+    """Precision / recall / L1 and the strongest-joint agreement (``owner``) of every method on every case (failures
+    counted), and per kind (``by_kind``)."""
     out = {}
     for name, fn in methods.items():
         results, t0 = [], time.perf_counter()
         for case in tqdm(cases, desc=f"{desc}: {name}", leave=False):
             try:
-                results.append(metrics.skinning_prl(fn(case), case.weights))
+                w = fn(case)
+                owner = metrics.strongest_joint_agreement(w, case.weights)
+                results.append({**metrics.skinning_prl(w, case.weights), "owner": owner})
             except RigError:
                 results.append(None)
         agg = metrics.aggregate(results)
@@ -41,10 +45,10 @@ def evaluate(methods: dict[str, Method], cases: list[Case], desc: str) -> dict[s
 
 def table(results: dict[str, dict]) -> dict:
     rows = [
-        [m, r.get("precision"), r.get("recall"), r.get("l1"), r["failures"], r["n"], r["seconds"]]
+        [m, r.get("precision"), r.get("recall"), r.get("l1"), r.get("owner"), r["failures"], r["n"], r["seconds"]]
         for m, r in results.items()
     ]
-    return {"columns": ["method", "precision", "recall", "L1", "failures", "n", "s / mesh"], "rows": rows}
+    return {"columns": ["method", "precision", "recall", "L1", OWNER_COLUMN, "failures", "n", "s / mesh"], "rows": rows}
 
 
 def repaint_rigid(case: Case, weights: np.ndarray) -> tuple[np.ndarray, object, object]:
