@@ -121,7 +121,7 @@ class Block(nn.Module):
         Decoding runs every layer once per token on a (B, 1, D) input: a handful of one-row products, where nn.Module
         calls, attribute lookups and per-call overhead dominate on CPU. The step binds the weights once (call this once
         per decode), the query, key and value projections as one pre-transposed (D, 3D) matrix and the others
-        pre-transposed too, which makes a 60-joint decode about a sixth faster. The one query sees every cached key,
+        pre-transposed too, which makes a 60-joint decode about a tenth faster. The one query sees every cached key,
         so there is no mask, and its key and value go into the cache in one copy. The products are summed in another
         order than ``forward``'s, so the numbers agree to float rounding, not to the bit.
         """
