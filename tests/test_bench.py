@@ -37,7 +37,7 @@ def test_skeleton_harness_counts_failures_and_follows_prompts():
 def test_skinning_harness_scores_ground_truth_perfectly():
     cases = [c.prepare() for c in synth_cases("test", 1)]
     res = bench_skinning.evaluate({"oracle": lambda c: c.weights}, cases, "t")["oracle"]
-    assert res["precision"] == 1.0 and res["recall"] == 1.0 and res["l1"] == 0.0
+    assert res["precision"] == 1.0 and res["recall"] == 1.0 and res["l1"] == 0.0 and res["owner"] == 1.0
     region, before, after = bench_skinning.repaint_rigid(cases[0], cases[0].weights)
     assert region.any() and before.size == after.size == (cases[0].view.size,) * 2
     # the repaint turns pixels red and touches nothing else: every changed pixel is red afterwards

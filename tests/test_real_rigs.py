@@ -173,6 +173,8 @@ def test_bench_reports_per_kind(tmp_path):
         ("robot", "oracle"),
         ("robot", "uniform"),
     ]
-    assert rows[0][4] == 0.0 and rows[1][4] > 0.1 and rows[0][6] == 1
+    assert rows[0][4] == 0.0 and rows[1][4] > 0.1 and rows[0][7] == 1  # L1, and n
+    # strongest joint = GT: the oracle always; uniform rows tie, so argmax says joint 0 and only joint-0 rows agree
+    assert rows[0][5] == 1.0 and rows[1][5] == pytest.approx((rig.weights.argmax(1) == 0).mean())
     res = bench_skeleton.evaluate({"gt": lambda c: c.skeleton}, cases, "t")
     assert [r[:3] for r in bench_skeleton.kind_table(res)["rows"]] == [["fish", "gt", 0.0], ["robot", "gt", 0.0]]
