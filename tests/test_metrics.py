@@ -116,7 +116,6 @@ def test_skinning_prl_threshold_and_invalid_rows():
     assert metrics.skinning_prl(pred, gt, threshold=1e-5)["precision"] == pytest.approx(2 / 3)
 
 
-
 def test_strongest_joint_agreement_hand_computed():
     gt = np.array([[1.0, 0.0, 0.0], [0.3, 0.3, 0.0], [0.0, 0.4, 0.6], [0.6, 0.4, 0.0]])  # row 1 sums to 0.6: not scored
     pred = np.array([[0.9, 0.1, 0.0], [0.0, 0.0, 1.0], [0.0, 0.7, 0.3], [0.51, 0.49, 0.0]])
@@ -127,6 +126,7 @@ def test_strongest_joint_agreement_hand_computed():
     assert metrics.strongest_joint_agreement(gt, gt) == 1.0
     with pytest.raises(RigError, match="same shape"):
         metrics.strongest_joint_agreement(pred[:, :2], gt)
+
 
 def test_skinning_prune_option():
     gt = np.array([[1.0, 0.0, 0.0]])
