@@ -161,6 +161,18 @@ def _weights(w: np.ndarray, name: str) -> np.ndarray:
     return a
 
 
+def _scored_rows(pred_w: np.ndarray, gt_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of a prediction and its ground truth that skinning metrics score: those whose ground-truth row sums
+    to 1 (within `GT_ROW_SUM_TOLERANCE`), after checking both matrices."""
+    w, q = _weights(pred_w, "pred_w"), _weights(gt_w, "gt_w")
+    if w.shape != q.shape:
+        raise RigError(f"pred_w and gt_w must have the same shape; got {w.shape} and {q.shape}.")
+    keep = np.abs(q.sum(axis=1) - 1.0) < GT_ROW_SUM_TOLERANCE
+    if not keep.any():
+        raise RigError("No ground-truth vertex has weights summing to 1; normalize gt_w rows first.")
+    return w[keep], q[keep]
+
+
 def skinning_prl(
     pred_w: np.ndarray, gt_w: np.ndarray, threshold: float = 1e-4, *, prune: float | None = None
 ) -> dict[str, float]:
@@ -185,16 +197,10 @@ def skinning_prl(
     Raises:
         RigError: for mismatched shapes, non-finite values, or no valid ground-truth row.
     """
-    w, q = _weights(pred_w, "pred_w"), _weights(gt_w, "gt_w")
-    if w.shape != q.shape:
-        raise RigError(f"pred_w and gt_w must have the same shape; got {w.shape} and {q.shape}.")
-    if prune is not None:
+    w, q = _scored_rows(pred_w, gt_w)
+    if prune is not None:  # per row, so pruning before or after picking the scored rows is the same
         w = np.where(w < prune * w.max(axis=1, keepdims=True), 0.0, w)
         w = w / (w.sum(axis=1, keepdims=True) + 1e-10)
-    keep = np.abs(q.sum(axis=1) - 1.0) < GT_ROW_SUM_TOLERANCE
-    if not keep.any():
-        raise RigError("No ground-truth vertex has weights summing to 1; normalize gt_w rows first.")
-    w, q = w[keep], q[keep]
     pa, ga = w > threshold, q > threshold
     hit = float(np.count_nonzero(pa & ga))
     n_pred, n_gt = int(np.count_nonzero(pa)), int(np.count_nonzero(ga))
@@ -219,13 +225,8 @@ def strongest_joint_agreement(pred_w: np.ndarray, gt_w: np.ndarray) -> float:
     Raises:
         RigError: for mismatched shapes, non-finite values, or no valid ground-truth row.
     """
-    w, q = _weights(pred_w, "pred_w"), _weights(gt_w, "gt_w")
-    if w.shape != q.shape:
-        raise RigError(f"pred_w and gt_w must have the same shape; got {w.shape} and {q.shape}.")
-    keep = np.abs(q.sum(axis=1) - 1.0) < GT_ROW_SUM_TOLERANCE
-    if not keep.any():
-        raise RigError("No ground-truth vertex has weights summing to 1; normalize gt_w rows first.")
-    return float((w[keep].argmax(1) == q[keep].argmax(1)).mean())
+    w, q = _scored_rows(pred_w, gt_w)
+    return float((w.argmax(1) == q.argmax(1)).mean())
 
 
 # ----------------------------------------------------------------------------- aggregation
