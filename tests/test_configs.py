@@ -124,19 +124,19 @@ def build(name: str, cfg) -> tuple[torch.nn.Module, list[torch.nn.Parameter], di
     if name == "skeleton-pointer":
         from viprig.models.skeleton_generator import SkeletonGenerator, SkeletonGeneratorConfig
         from viprig.models.sketch_pointer import PointerState, sequence_inputs
-        from viprig.train.skeleton_pointer import PointerLoss, _Example, batch_of
+        from viprig.train.skeleton_pointer import PointerLoss, _Example, batch_of, set_trainable, trainable_parameters
 
         bb = _skeleton_backbone().config
         gen = SkeletonGenerator(SkeletonGeneratorConfig(backbone=bb, media_dim=MEDIA, pointer=True,
-                                                        pointer_hidden=cfg.hidden)).requires_grad_(False)  # fmt: skip
-        gen.pointer.requires_grad_(True)
+                                                        pointer_hidden=cfg.hidden))  # fmt: skip
+        set_trainable(gen, cfg.trainable)  # the recipe's: every pointer parameter, or its boundary head alone
         tokens = _tokens(1)[0].tolist()
         sk = SkeletonTokenizer().decode(tokens)
         edges = [(j, int(p)) for j, p in enumerate(sk.parents) if p >= 0]
         state = PointerState(sk.joints + 0.01, edges, [[0.0, 0.0, -1.0]] * sk.num_joints)
         logp = torch.log_softmax(torch.randn(len(tokens) - 1, bb.vocab_size, generator=g), -1)
         ex = _Example(logp, torch.tensor(tokens[1:]), sequence_inputs(state, tokens))
-        return PointerLoss(gen), gen.pointer_parameters(), batch_of([ex, ex])
+        return PointerLoss(gen), trainable_parameters(gen), batch_of([ex, ex])
     if name == "skinning-backbone":
         from viprig.models.skinning_backbone import SkinningBackbone
         from viprig.train.skinning import BackboneLoss

@@ -15,6 +15,7 @@ import pytest
 import torch
 from _tiny_train import fake_samples, tiny_backbone_config, tiny_train
 
+from viprig.errors import RigError
 from viprig.hub import config_to_dict, load_pretrained, save_pretrained
 from viprig.models.skeleton_backbone import SkeletonBackbone
 from viprig.models.skeleton_generator import SkeletonGenerator, SkeletonGeneratorConfig
@@ -355,6 +356,34 @@ def test_pointer_job_trains_only_the_pointer_with_dagger_rounds_and_resumes(tmp_
     # one more round on resume: the finished phases are not redone
     job.rounds = 2
     assert [r["phase"] for r in train_pointer(job, samples, resume=True)["log"]] == [0, 1, 2]
+
+
+def test_pointer_job_continues_a_trained_pointer_training_only_its_boundary_head(tmp_path, frozen_parts):
+    from viprig.train.skeleton_adapters import train_adapters as _adapters
+    from viprig.train.skeleton_pointer import SkeletonPointerJob, build, train_pointer, trainable_parameters
+
+    _, bb, vis = frozen_parts
+    base = SkeletonAdaptersJob(train=tiny_train(2), backbone=str(bb), visual=str(vis), out=str(tmp_path / "gen"))
+    base.model.num_queries, base.model.resampler_depth, base.model.read_size = 4, 1, 3
+    samples = fake_samples(3)
+    _adapters(base, samples, prompt_fn=fake_prompts)
+    first = SkeletonPointerJob(generator=str(tmp_path / "gen"), visual=str(vis), out=str(tmp_path / "ptr"), hidden=4,
+                               steps=3, batch_size=2, rounds=1, rollouts=2)  # fmt: skip
+    train_pointer(first, samples)
+    job = replace(first, generator=first.out, out=str(tmp_path / "ptr2"), trainable="boundary", first_round=2)
+    gen, _ = build(job)
+    head = {id(q) for q in gen.pointer.boundary.parameters()}
+    assert {id(q) for q in trainable_parameters(gen)} == head
+    assert {id(q) for q in gen.parameters() if q.requires_grad} == head
+    summary = train_pointer(job, samples)
+    assert [r["phase"] for r in summary["log"]] == [1]  # round 2 only: teacher forcing alone is not repeated
+    before, after = load_pretrained(SkeletonGenerator, first.out), load_pretrained(SkeletonGenerator, job.out)
+    moved = {k for k, v in before.state_dict().items() if not torch.equal(after.state_dict()[k], v)}
+    assert moved and all(k.startswith("pointer.boundary.") for k in moved), moved  # the head moved, nothing else
+    with pytest.raises(RigError, match="trainable"):
+        replace(job, trainable="scorer")
+    with pytest.raises(RigError, match="first_round"):
+        replace(job, first_round=0)
 
 
 def test_pointer_sharpness_is_the_lowest_cd_that_does_not_over_generate_more():

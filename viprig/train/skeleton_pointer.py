@@ -37,10 +37,14 @@ from .common import default_view, image_tensor, load_synth, sample_seed
 from .loop import seed_everything_for_job
 from .skeleton import point_features
 
+TRAINABLE = ("pointer", "boundary")
+
 
 @dataclass
 class SkeletonPointerJob:
-    """``python -m viprig.train skeleton-pointer``; the defaults train the shipped pointer (its recipe file).
+    """``python -m viprig.train skeleton-pointer``; the defaults train the first leg of the shipped pointer (its recipe
+    file, ``configs/skeleton-pointer.json``); the second, ``configs/skeleton-pointer-boundary.json``, trains only its
+    boundary head over the first leg's output (``trainable``, ``first_round``).
 
     More rounds, a looser expert along the view ray and 30 % partial drawings (a measured second leg) raised
     free-decoding prompt-following on validation characters but made the pointer over-generate (docs/RESULTS.md).
@@ -78,6 +82,12 @@ class SkeletonPointerJob:
             Without it the expert stops only when every true joint is claimed, so a joint the pointer keeps placing
             a little off is asked for again and again, and the rollouts teach the pointer never to stop. Stopping
             at the true count with drawn joints left uncovered taught it to stop early (docs/RESULTS.md).
+        trainable: ``"pointer"`` (every pointer parameter) or ``"boundary"`` (only its BRANCH/EOS head, `boundary`):
+            with a generator that already carries a trained pointer, a later round can fix when it stops without
+            moving where it copies.
+        first_round: the DAgger round the job's first rollouts are (round r decodes ``pool[(r - 1) * rollouts:]``).
+            Above 1 the job continues an earlier one whose ``generator`` already carries its pointer: the
+            teacher-forcing phase alone is not repeated (its examples still join every fit).
         seed: seeds data order and prompts.
     """
 
@@ -101,7 +111,15 @@ class SkeletonPointerJob:
     expert_claim_depth: float | None = 100.0
     rollout_sharpness: float = 3.0
     expert_stop_ratio: float | None = 1.25
+    trainable: str = "pointer"
+    first_round: int = 1
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.trainable not in TRAINABLE:
+            raise RigError(f"trainable must be one of {TRAINABLE}; got {self.trainable!r}")
+        if self.first_round < 1:
+            raise RigError(f"first_round counts DAgger rounds from 1; got {self.first_round}")
 
 
 @dataclass
@@ -128,7 +146,8 @@ class _Prompted:
 
 
 def build(job: SkeletonPointerJob) -> tuple[SkeletonGenerator, torch.nn.Module]:
-    """The job's generator with a fresh pointer (everything else frozen) and the visual encoder."""
+    """The job's generator with its pointer (fresh, or the one ``job.generator`` carries), the visual encoder, and
+    only the pointer parameters ``job.trainable`` names left trainable."""
     from ..hub import load_config, load_pretrained
     from ..models.skeleton_generator import SkeletonGeneratorConfig
     from ..models.visual_encoder import VisualEncoder
@@ -139,9 +158,19 @@ def build(job: SkeletonPointerJob) -> tuple[SkeletonGenerator, torch.nn.Module]:
     missing, unexpected = gen.load_state_dict(src.state_dict(), strict=False)
     if unexpected or any(not k.startswith("pointer.") for k in missing):
         raise RigError(f"{job.generator} does not match the pointer generator: {missing[:3]} {unexpected[:3]}")
-    gen.requires_grad_(False)
-    gen.pointer.requires_grad_(True)
+    set_trainable(gen, job.trainable)
     return gen.eval(), load_pretrained(VisualEncoder, job.visual).requires_grad_(False).eval()
+
+
+def set_trainable(gen: SkeletonGenerator, trainable: str) -> None:
+    """Freeze ``gen`` but the pointer parameters ``trainable`` names (`SkeletonPointerJob.trainable`)."""
+    gen.requires_grad_(False)
+    (gen.pointer.boundary if trainable == "boundary" else gen.pointer).requires_grad_(True)
+
+
+def trainable_parameters(gen: SkeletonGenerator) -> list[torch.nn.Parameter]:
+    """The pointer parameters `set_trainable` left trainable (all of them, or the boundary head's)."""
+    return [q for q in gen.pointer_parameters() if q.requires_grad]
 
 
 @torch.no_grad()
@@ -264,7 +293,7 @@ def fit_pointer(gen: SkeletonGenerator, examples: list[_Example], *, steps: int,
     ``examples[first_rollout:]`` are rollouts; with a ``rollout_share`` that share of each batch is drawn from them.
     """
     loss_fn = PointerLoss(gen)
-    opt = torch.optim.Adam(gen.pointer_parameters(), lr=lr)
+    opt = torch.optim.Adam(trainable_parameters(gen), lr=lr)
     rng = np.random.default_rng(seed)
     n, split = min(batch_size, len(examples)), first_rollout
     k = min(round(rollout_share * n), len(examples) - split) if 0 < split < len(examples) else 0
@@ -305,14 +334,15 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
     if not pool:
         raise RigError("No training sample has a drawing that can be read.")
     ckpt = out / "checkpoint.pt"
-    state = torch.load(ckpt, weights_only=False) if resume and ckpt.exists() else {"phase": 0, "log": []}
-    if state["phase"]:
+    start = 0 if job.first_round == 1 else 1  # a continued job does not repeat the teacher-forcing phase alone
+    state = torch.load(ckpt, weights_only=False) if resume and ckpt.exists() else {"phase": start, "log": []}
+    if "pointer" in state:
         gen.pointer.load_state_dict(state["pointer"])
     examples = [teacher_example(p, gen) for p in tqdm(pool, desc="teacher forcing", leave=False)]
     examples += state.get("rollouts", [])
     for phase in range(state["phase"], job.rounds + 1):
         if phase:  # DAgger: roll the current pointer out, label with the expert, aggregate
-            first = (phase - 1) * job.rollouts
+            first = (job.first_round + phase - 2) * job.rollouts
             chosen = [pool[(first + k) % len(pool)] for k in range(min(job.rollouts, len(pool)))]
             gen.pointer.sharpness = job.rollout_sharpness
             new = [rollout_example(p, gen, job) for p in tqdm(chosen, desc=f"rollouts {phase}")]
@@ -327,9 +357,11 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
         state.update(phase=phase + 1, pointer=gen.pointer.state_dict())
         torch.save(state, ckpt)
         print(state["log"][-1], flush=True)
+    what = "a learned sketch pointer" if job.trainable == "pointer" else "its sketch pointer's boundary head"
+    rounds = f"DAgger rounds {job.first_round}-{job.first_round + job.rounds - 1}" if job.rounds else "no DAgger"
     card = {
-        "summary": f"stage 1 generator from {job.generator} (frozen) + a learned sketch pointer trained "
-        f"{job.steps} steps by teacher forcing and {job.rounds} DAgger rounds of {job.rollouts} rollouts "
+        "summary": f"stage 1 generator from {job.generator} (frozen) + {what} trained {job.steps} steps per phase "
+        f"({'teacher forcing, then ' if start == 0 else ''}{rounds} of {job.rollouts} rollouts) "
         f"on {len(pool)} prompted samples of {job.data}",
         "job": "SkeletonPointerJob", "data": f"{job.data} (split {job.split}, {len(pool)} samples)",
         "log": state["log"], "wall_time_s": round(time.perf_counter() - t0, 1),
