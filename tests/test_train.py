@@ -334,22 +334,27 @@ def test_ddp_two_cpu_processes(tmp_path):
     assert [r["step"] for r in log] == [1, 2]
 
 
-def test_pointer_job_trains_only_the_pointer_with_dagger_rounds_and_resumes(tmp_path, frozen_parts):
-    from viprig.train.skeleton_adapters import train_adapters as _adapters
-    from viprig.train.skeleton_pointer import SkeletonPointerJob, train_pointer
-
+def _pointer_base(tmp_path, frozen_parts) -> tuple[str, str, list]:
+    """A tiny trained generator for the pointer jobs to ride on: its folder, the visual encoder's, and 3 samples."""
     _, bb, vis = frozen_parts
     base = SkeletonAdaptersJob(train=tiny_train(2), backbone=str(bb), visual=str(vis), out=str(tmp_path / "gen"))
     base.model.num_queries, base.model.resampler_depth, base.model.read_size = 4, 1, 3
     samples = fake_samples(3)
-    _adapters(base, samples, prompt_fn=fake_prompts)
-    job = SkeletonPointerJob(generator=str(tmp_path / "gen"), visual=str(vis), out=str(tmp_path / "ptr"), hidden=4,
+    train_adapters(base, samples, prompt_fn=fake_prompts)
+    return base.out, str(vis), samples
+
+
+def test_pointer_job_trains_only_the_pointer_with_dagger_rounds_and_resumes(tmp_path, frozen_parts):
+    from viprig.train.skeleton_pointer import SkeletonPointerJob, train_pointer
+
+    gen_dir, vis, samples = _pointer_base(tmp_path, frozen_parts)
+    job = SkeletonPointerJob(generator=gen_dir, visual=vis, out=str(tmp_path / "ptr"), hidden=4,
                              steps=3, batch_size=2, rounds=1, rollouts=2, partial_share=0.5,
                              rollout_share=0.5)  # fmt: skip
     summary = train_pointer(job, samples)
     assert [r["phase"] for r in summary["log"]] == [0, 1]
     assert summary["log"][1]["examples"] > summary["log"][0]["examples"]  # the rollouts were aggregated
-    src, gen = load_pretrained(SkeletonGenerator, tmp_path / "gen"), load_pretrained(SkeletonGenerator, job.out)
+    src, gen = load_pretrained(SkeletonGenerator, gen_dir), load_pretrained(SkeletonGenerator, job.out)
     assert gen.config.pointer and float(gen.pointer.gate.detach()) != 0  # the pointer trained
     for k, v in src.state_dict().items():  # and nothing else moved
         assert torch.equal(gen.state_dict()[k], v), k
@@ -359,15 +364,10 @@ def test_pointer_job_trains_only_the_pointer_with_dagger_rounds_and_resumes(tmp_
 
 
 def test_pointer_job_continues_a_trained_pointer_training_only_its_boundary_head(tmp_path, frozen_parts):
-    from viprig.train.skeleton_adapters import train_adapters as _adapters
     from viprig.train.skeleton_pointer import SkeletonPointerJob, build, train_pointer, trainable_parameters
 
-    _, bb, vis = frozen_parts
-    base = SkeletonAdaptersJob(train=tiny_train(2), backbone=str(bb), visual=str(vis), out=str(tmp_path / "gen"))
-    base.model.num_queries, base.model.resampler_depth, base.model.read_size = 4, 1, 3
-    samples = fake_samples(3)
-    _adapters(base, samples, prompt_fn=fake_prompts)
-    first = SkeletonPointerJob(generator=str(tmp_path / "gen"), visual=str(vis), out=str(tmp_path / "ptr"), hidden=4,
+    gen_dir, vis, samples = _pointer_base(tmp_path, frozen_parts)
+    first = SkeletonPointerJob(generator=gen_dir, visual=vis, out=str(tmp_path / "ptr"), hidden=4,
                                steps=3, batch_size=2, rounds=1, rollouts=2)  # fmt: skip
     train_pointer(first, samples)
     job = replace(first, generator=first.out, out=str(tmp_path / "ptr2"), trainable="boundary", first_round=2)
@@ -411,12 +411,8 @@ def test_pointer_expert_stops_at_the_true_count_once_the_drawing_is_covered_and_
     from viprig.tokenizer import EOS, NUM_BINS
     from viprig.train.skeleton_pointer import SkeletonPointerJob, build, prompted, rollout_example
 
-    _, bb, vis = frozen_parts
-    base = SkeletonAdaptersJob(train=tiny_train(2), backbone=str(bb), visual=str(vis), out=str(tmp_path / "gen"))
-    base.model.num_queries, base.model.resampler_depth, base.model.read_size = 4, 1, 3
-    samples = fake_samples(3)
-    train_adapters(base, samples, prompt_fn=fake_prompts)
-    job = SkeletonPointerJob(generator=str(tmp_path / "gen"), visual=str(vis), hidden=4, expert_stop_ratio=None)
+    gen_dir, vis, samples = _pointer_base(tmp_path, frozen_parts)
+    job = SkeletonPointerJob(generator=gen_dir, visual=vis, hidden=4, expert_stop_ratio=None)
     gen, visual = build(job)  # a fresh pointer adds exactly 0: the decode is the generator's whatever is drawn
 
     def relabelled(p, ratio: float) -> int:
