@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 import textwrap
@@ -326,7 +327,10 @@ def test_ddp_two_cpu_processes(tmp_path):
     out = tmp_path / "ddp"
     script.write_text(textwrap.dedent(DDP_SCRIPT.format(tests=str(REPO / "tests"), repo=str(REPO), out=str(out))))
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29517", str(script)]
+    with socket.socket() as probe:  # a free port: a fixed one collides with another suite running beside this one
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", f"--master_port={port}", str(script)]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-3000:]
     assert (out / "model.safetensors").is_file()
