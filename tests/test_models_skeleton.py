@@ -14,6 +14,7 @@ from viprig.hub import config_from_dict, config_to_dict, load_pretrained, read_c
 from viprig.models.sampling import sample_surface
 from viprig.models.shape_encoder import ShapeEncoder, ShapeEncoderConfig, farthest_point_sample
 from viprig.models.skeleton_backbone import SkeletonBackbone
+from viprig.models.skeleton_decoding import sub_bin_offset
 from viprig.models.skeleton_generator import FUSIONS, SkeletonGenerator, SkeletonGeneratorConfig, adapter_layers
 from viprig.models.visual_encoder import VisualEncoder, VisualEncoderConfig, patchify
 from viprig.skeleton import Skeleton
@@ -107,6 +108,30 @@ def test_decoding_always_yields_a_valid_tree(fusion, seed):
             sk = gen.generate(lat, p, seed=seed, max_joints=12, **kw)
             assert isinstance(sk, Skeleton) and 1 <= sk.num_joints <= 12
             assert np.isfinite(sk.joints).all() and (np.abs(sk.joints) <= 1).all()
+
+
+def test_sub_bin_offset_is_the_local_mean_bin():
+    logits = torch.full((267,), -1e9)
+    logits[10], logits[11], logits[14] = 0.0, np.log(3.0), 5.0  # bin 14 lies outside the window of 11
+    mask = torch.ones(267, dtype=torch.bool)
+    assert sub_bin_offset(logits, mask, 11) == pytest.approx(-0.25)  # (1 * -1 + 3 * 0) / 4
+    assert sub_bin_offset(logits, mask, 11, radius=3) == pytest.approx((-1 + 3 * np.exp(5.0)) / (4 + np.exp(5.0)))
+    mask[10] = False  # a bin the grammar forbids carries no mass
+    assert sub_bin_offset(logits, mask, 11) == pytest.approx(0.0, abs=1e-6)
+    assert sub_bin_offset(logits, mask, EOS) == 0.0 and sub_bin_offset(logits, mask, 0) <= 2
+
+
+def test_generated_joints_sit_at_their_tokens_sub_bin_offsets():
+    gen = tiny_generator("full", seed=2)
+    points, _, prompt = inputs(2, B=1)
+    lat = gen.backbone.encode_shape(points)
+    offsets = []
+    toks = gen.generate_tokens(lat, prompt, greedy=True, max_joints=12, offsets=offsets)
+    assert len(offsets) == len(toks) and all(o == 0 for t, o in zip(toks, offsets) if t >= 256)
+    sk, plain = gen.generate(lat, prompt, greedy=True, max_joints=12), SkeletonTokenizer().decode(toks)
+    np.testing.assert_array_equal(sk.parents, plain.parents)
+    np.testing.assert_allclose(sk.joints, SkeletonTokenizer().decode(toks, offsets).joints)
+    assert 0 < np.abs(sk.joints - plain.joints).max() <= 2 / 128 + 1e-6  # within the ±2-bin window
 
 
 def test_decoding_never_repeats_a_joint():

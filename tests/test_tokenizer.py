@@ -14,6 +14,7 @@ from viprig.tokenizer import (
     VOCAB_SIZE,
     GrammarState,
     SkeletonTokenizer,
+    anchor_point,
     anchor_points,
     dequantize,
     max_sequence_length,
@@ -48,7 +49,36 @@ def test_quantization_formulas():
     x = np.array([-1.0, -0.5, 0.0, 0.999, 1.0, 1.7, -3.0])
     b = quantize(x)
     assert b.tolist() == [0, 64, 128, 255, 255, 255, 0]
-    assert dequantize(np.array([0, 128, 255])) == pytest.approx([-1 + 1 / 256, 1 / 256, 1 - 1 / 256])
+    assert dequantize(np.array([0, 128, 255])) == pytest.approx([-1, 0, 1 - 2 / 256])
+    # anchors keep UniRig's half-bin-up reading, which the shipped spatial adapters were trained on
+    assert anchor_point(np.array([0, 128, 255])) == pytest.approx([-1 + 1 / 256, 1 / 256, 1 - 1 / 256])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-0.99, 0.99), min_size=1, max_size=20))
+def test_read_back_is_unbiased_and_exact_on_bins(xs):
+    # a decoded coordinate is the point its bin was rounded from, give or take half a bin, and re-encodes exactly
+    x = np.asarray(xs)
+    b = quantize(x)
+    assert np.abs(dequantize(b) - x).max() <= 1 / 256 + 1e-6  # half a bin of the 2-wide frame
+    assert quantize(dequantize(b)).tolist() == b.tolist()
+
+
+def test_decode_reads_joints_at_their_sub_bin_offsets():
+    # root -> a, and root -> c through BRANCH: the parent's bins carry offsets that must not reach any joint
+    joints = np.array([[0, 0, 0], [0, 0.5, 0], [0.5, 0, 0.5]], np.float32)
+    tokens = TOK.encode(Skeleton(joints, [-1, 0, 0]))  # BOS r a BRANCH r c EOS
+    offsets = np.zeros(len(tokens))
+    offsets[1:4] = [0.25, -0.25, 0.5]  # root
+    offsets[8:11] = 0.4  # the root's bins written as c's parent: ignored
+    offsets[11:14] = [-0.5, 0.0, 0.1]  # c
+    dec = TOK.decode(tokens, offsets)
+    plain = TOK.decode(tokens)
+    moved = np.array([[0.25, -0.25, 0.5], [0, 0, 0], [-0.5, 0, 0.1]]) / 128  # bins of the 2-wide frame
+    np.testing.assert_allclose(dec.joints - plain.joints, moved, atol=1e-6)
+    assert dec.parents.tolist() == plain.parents.tolist() == [-1, 0, 0]
+    with pytest.raises(RigError, match="offset"):
+        TOK.decode(tokens, offsets[:5])
 
 
 def test_chain_and_branch_layout():
@@ -70,7 +100,7 @@ def test_anchor_is_the_last_complete_joint():
     joints = np.array([[0, 0, 0], [0, 0.5, 0], [0, 1, 0], [0.5, 0, 0.5]], np.float32)
     tokens = TOK.encode(Skeleton(joints, [-1, 0, 1, 0]))  # BOS r a b BRANCH r c EOS
     points, known = anchor_points(tokens)
-    r, a, b, c = dequantize(quantize(joints))
+    r, a, b, c = anchor_point(quantize(joints))
     # the anchor after each token: none until the root's 3rd bin; b through BRANCH and the parent's bins
     expect = [None] * 3 + [r] * 3 + [a] * 3 + [b] * 4 + [r] * 3 + [c] * 2
     assert len(expect) == len(tokens) == 18
@@ -202,4 +232,4 @@ def test_branch_parent_is_nearest_earlier_joint():
 def test_out_of_frame_joints_clipped():
     sk = Skeleton(np.array([[0, 0, 0], [3.0, -2.0, 0.5]]), [-1, 0])
     dec = TOK.decode(TOK.encode(sk))
-    assert dec.joints[1, 0] == pytest.approx(1 - 1 / 256) and dec.joints[1, 1] == pytest.approx(-1 + 1 / 256)
+    assert dec.joints[1, 0] == pytest.approx(1 - 2 / 256) and dec.joints[1, 1] == pytest.approx(-1)

@@ -24,8 +24,13 @@ with the parent's bins. Decoding resolves such a parent to the nearest earlier d
 Child order: children of a joint are visited in ascending order of their quantized ``(z, x, y)``
 bins, ties broken by joint index (sorting on bins keeps the order stable under sub-bin noise).
 
-The quantization is UniRig's asymmetric pair (encode rounds, decode adds half a bin), so
-re-encoding a decoded skeleton moves odd bins up by one: decode∘encode is exact on bins only once.
+Encoding rounds a coordinate to its nearest bin and decoding reads a bin back at the point that
+rounds to it, so decode∘encode moves a joint by at most half a bin and encode∘decode is exact.
+UniRig reads bins back half a bin higher (``+ 0.5``); against targets that were rounded, that put every
+decoded joint half a bin off (the sketch lift read back so scored 1.27 -> 1.40 % CD-J2J on SynthRig test).
+Only the anchors a spatial generator looks from keep UniRig's reading (`anchor_point`): the shipped
+adapters were trained on it. A decoder may also pass each joint's sub-bin offsets, its own estimate of
+where within the chosen bin the joint lies (`viprig.models.skeleton_decoding.sub_bin_offset`).
 """
 
 from __future__ import annotations
@@ -94,16 +99,24 @@ def quantize(x: np.ndarray) -> np.ndarray:
 
 
 def dequantize(b: np.ndarray) -> np.ndarray:
-    """Bins to coordinates: ``(b + 0.5) / 256 * 2 - 1`` (UniRig's asymmetric inverse).
+    """Bins to coordinates: ``b / 256 * 2 - 1``, the point `quantize` rounds to ``b``.
 
     Args:
-        b: integer bins in [0, 255], any shape.
+        b: bins in [0, 255], any shape; fractional bins (a bin plus a sub-bin offset) read back as well.
 
     Returns:
         float32 array of coordinates, same shape.
     """
     lo, hi = COORD_RANGE
-    return ((np.asarray(b, dtype=np.float64) + 0.5) / NUM_BINS * (hi - lo) + lo).astype(np.float32)
+    return (np.asarray(b, dtype=np.float64) / NUM_BINS * (hi - lo) + lo).astype(np.float32)
+
+
+def anchor_point(b: np.ndarray) -> np.ndarray:
+    """Bins to the anchor a spatial generator looks from: UniRig's reading ``(b + 0.5) / 256 * 2 - 1``.
+
+    Half a bin above `dequantize`; kept for the anchors alone because the shipped adapters were trained on it.
+    """
+    return dequantize(np.asarray(b, dtype=np.float64) + 0.5)
 
 
 class AnchorTracker:
@@ -124,7 +137,7 @@ class AnchorTracker:
         if 0 <= token < NUM_BINS:
             self._bins.append(int(token))
             if len(self._bins) == 3:
-                self.point, self._bins = dequantize(np.asarray(self._bins)), []
+                self.point, self._bins = anchor_point(np.asarray(self._bins)), []
         else:
             self._bins = []
         return self.point
@@ -329,7 +342,7 @@ class SkeletonTokenizer:
         tokens.append(EOS)
         return (tokens, order) if return_order else tokens
 
-    def decode(self, tokens: list[int] | np.ndarray) -> Skeleton:
+    def decode(self, tokens: list[int] | np.ndarray, offsets: list[float] | np.ndarray | None = None) -> Skeleton:
         """Skeleton from tokens, in the [-1, 1] frame, joints numbered in sequence order (root 0).
 
         Decoding stops at the first ``EOS``; anything after it is ignored. Without ``EOS`` the
@@ -337,6 +350,9 @@ class SkeletonTokenizer:
 
         Args:
             tokens: 1-D sequence of token ids starting with ``BOS``.
+            offsets: per token, where about its bin the decoder put it, in bins (a joint's own coordinates only;
+                the entries of other tokens are ignored); None reads every bin at its rounding point. Joints stay
+                inside the bins' span.
 
         Returns:
             The decoded `Skeleton`.
@@ -358,17 +374,22 @@ class SkeletonTokenizer:
         else:
             while toks and toks[-1] == PAD:  # padded batch without EOS: trailing PAD ends it
                 toks.pop()
+        if offsets is not None and len(offsets) < len(toks):
+            raise RigError(f"decode needs one sub-bin offset per token; got {len(offsets)} for {len(toks)} tokens.")
         state = GrammarState(self.max_joints)
         bins = np.zeros((self.max_joints, 3), dtype=np.int64)
+        where = np.zeros((self.max_joints, 3))  # sub-bin offsets of the joints' bins
         parents: list[int] = []
         unit: list[int] = []  # coordinates of the current joint (6 when branched)
+        unit_offsets: list[float] = []
         branched = False
-        for t in toks:
+        for i, t in enumerate(toks):
             state.step(t)  # raises RigError with position and expectation
             if t == BRANCH:
                 branched = True
             elif t < NUM_BINS:
                 unit.append(t)
+                unit_offsets.append(0.0 if offsets is None else float(offsets[i]))
                 if state.pending == 0:
                     n = len(parents)
                     if branched:
@@ -377,8 +398,8 @@ class SkeletonTokenizer:
                         parents.append(int(d.argmin()))
                     else:
                         parents.append(n - 1)  # the root gets -1, chained joints the previous one
-                    bins[n] = unit[-3:]
-                    unit, branched = [], False
+                    bins[n], where[n] = unit[-3:], unit_offsets[-3:]
+                    unit, unit_offsets, branched = [], [], False
         if state.num_joints == 0:
             raise RigError("The token sequence holds no complete joint; a skeleton needs at least the root.")
         if state.pending:
@@ -387,7 +408,7 @@ class SkeletonTokenizer:
                 f"{state.num_joints} complete joints)."
             )
         n = len(parents)
-        return Skeleton(dequantize(bins[:n]), np.asarray(parents, dtype=np.int64))
+        return Skeleton(dequantize(np.clip(bins[:n] + where[:n], 0, NUM_BINS - 1)), np.asarray(parents, dtype=np.int64))
 
     def grammar(self) -> GrammarState:
         """A fresh incremental grammar state (expects ``BOS`` first)."""

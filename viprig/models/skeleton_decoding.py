@@ -16,7 +16,7 @@ import torch
 
 from ..errors import RigError
 from ..skeleton import MAX_JOINTS
-from ..tokenizer import AnchorTracker, SkeletonTokenizer
+from ..tokenizer import NUM_BINS, AnchorTracker, SkeletonTokenizer
 from .decode_options import DecodeOptions
 from .sketch_guidance import SketchGuide
 from .sketch_pointer import PointerState
@@ -37,12 +37,15 @@ def decode_tokens(
     guide: SketchGuide | None = None,
     pointer: PointerState | None = None,
     observe: Callable[[torch.Tensor, int], None] | None = None,
+    offsets: list[float] | None = None,
 ) -> list[int]:
     """Decode one token sequence ``[BOS, …, EOS]`` of ``model`` (a `SkeletonGenerator`).
 
     See `SkeletonGenerator.generate` for the arguments; raises `RigError` for bad ones or when decoding
     cannot close the tree. ``observe(logits, token)``, when given, sees every step's logits of the network
     (before the pointer and the guide) and the token picked, before any state takes it (training rollouts).
+    ``offsets``, when given, is filled with one `sub_bin_offset` per token (0 for BOS and non-coordinates),
+    for `viprig.tokenizer.SkeletonTokenizer.decode`.
     """
     options = options if options is not None else DecodeOptions()
     greedy, temperature, top_k, top_p = options.greedy, options.temperature, options.top_k, options.top_p
@@ -83,6 +86,8 @@ def decode_tokens(
     hook = model._hook(z, cached=use_cache, image=None if image is None else image.to(prefix))
     caches = [{} for _ in model.backbone.blocks] if use_cache else None
     tokens = [b.bos_id]
+    if offsets is not None:
+        offsets.append(0.0)
     grammar.step(b.bos_id)
     if guide is not None:
         guide.step(b.bos_id)
@@ -114,6 +119,8 @@ def decode_tokens(
         tok = pick_token(logits, mask, greedy=greedy, temperature=temperature, top_k=top_k, top_p=top_p, gen=gen)
         if observe is not None:
             observe(net, tok)
+        if offsets is not None:
+            offsets.append(sub_bin_offset(logits, mask, tok))
         closes_joint = grammar.pending == 1
         grammar.step(tok)
         tokens.append(tok)
@@ -161,3 +168,28 @@ def pick_token(
         drop = (sorted_p.cumsum(0) - sorted_p) >= top_p
         probs = probs.scatter(0, order, sorted_p.masked_fill(drop, 0.0))
     return int(torch.multinomial(probs, 1, generator=gen))
+
+
+def sub_bin_offset(logits: torch.Tensor, mask: torch.Tensor, token: int, *, radius: int = 2) -> float:
+    """Where within its bin a coordinate ``token`` lies: the mean bin of the decoder's distribution near it.
+
+    Tokens are whole bins, but the distribution they were picked from (network, pointer and guide, masked) says
+    more: when the bins beside the chosen one carry mass on one side, the joint sits toward that side. Only
+    the bins within ``radius`` count, so a second mode elsewhere does not drag the joint toward it. Nothing
+    fed back to the decoder changes; `viprig.tokenizer.SkeletonTokenizer.decode` reads joints at bin + offset.
+
+    Args:
+        logits: (V,) the final logits of the step.
+        mask: (V,) bool, the grammar's allowed tokens.
+        token: the token picked.
+        radius: half-width of the window, in bins.
+
+    Returns:
+        The offset in bins (within ±radius; 0 for a token that is not a coordinate bin).
+    """
+    if not 0 <= token < NUM_BINS:
+        return 0.0
+    lo, hi = max(token - radius, 0), min(token + radius, NUM_BINS - 1) + 1
+    window = logits[lo:hi].double().masked_fill(~mask[lo:hi], float("-inf"))
+    p = torch.softmax(window, dim=0)  # the softmax over the window alone: the same ratios as over the vocabulary
+    return float((p * torch.arange(lo - token, hi - token, dtype=p.dtype)).sum())

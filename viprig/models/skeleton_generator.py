@@ -291,8 +291,9 @@ class SkeletonGenerator(nn.Module):
         """
         overrides = {k: inputs.pop(k) for k in DECODE_FIELDS if k in inputs}
         opts = DecodeOptions.of(options, **overrides)
-        tokens = self.generate_tokens(shape_latents, prompt_tokens, opts, **inputs)
-        return SkeletonTokenizer(opts.max_joints or MAX_JOINTS).decode(tokens)
+        offsets: list[float] = []  # where within each bin: joints are read back finer than the tokens
+        tokens = self.generate_tokens(shape_latents, prompt_tokens, opts, offsets=offsets, **inputs)
+        return SkeletonTokenizer(opts.max_joints or MAX_JOINTS).decode(tokens, offsets)
 
 
 class _AdapterHook:

@@ -40,7 +40,7 @@ STOP_BLOCKED = -1e4  # log φ(EOS) while the drawing still has joints to place: 
 
 def to_bin_space(points: np.ndarray) -> np.ndarray:
     """Model-frame coordinates (…, 3) to continuous bins, the inverse of `viprig.tokenizer.dequantize`."""
-    return (np.asarray(points, np.float64) + 1.0) / 2.0 * NUM_BINS - 0.5
+    return (np.asarray(points, np.float64) + 1.0) / 2.0 * NUM_BINS
 
 
 class SketchGuide:
