@@ -25,7 +25,7 @@ FIELDS = ("j2j", "follow", "over", "joints", "failures")
 
 
 def snapped(skeleton):
-    """``skeleton`` with every joint moved to the nearest bin centre (`dequantize`'s points)."""
+    """``skeleton`` with every joint moved to the nearest point a bin reads back at (`dequantize`'s points)."""
     from viprig.models.sketch_guidance import to_bin_space
     from viprig.skeleton import Skeleton
     from viprig.tokenizer import NUM_BINS, dequantize
