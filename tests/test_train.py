@@ -372,9 +372,12 @@ def test_pointer_job_continues_a_trained_pointer_training_only_its_boundary_head
 
     gen_dir, vis, samples = _pointer_base(tmp_path, frozen_parts)
     first = SkeletonPointerJob(generator=gen_dir, visual=vis, out=str(tmp_path / "ptr"), hidden=4,
-                               steps=3, batch_size=2, rounds=1, rollouts=2)  # fmt: skip
+                               steps=3, batch_size=2, rounds=1, rollouts=2, sharpness=3.0)  # fmt: skip
     train_pointer(first, samples)
-    job = replace(first, generator=first.out, out=str(tmp_path / "ptr2"), trainable="boundary", first_round=2)
+    sharp = load_pretrained(SkeletonGenerator, first.out)
+    assert sharp.config.pointer_sharpness == sharp.pointer.sharpness == 3.0  # saved to decode as the job says
+    job = replace(first, generator=first.out, out=str(tmp_path / "ptr2"), trainable="boundary", first_round=2,
+                  sharpness=None)  # fmt: skip
     gen, _ = build(job)
     head = {id(q) for q in gen.pointer.boundary.parameters()}
     assert {id(q) for q in trainable_parameters(gen)} == head
@@ -388,6 +391,9 @@ def test_pointer_job_continues_a_trained_pointer_training_only_its_boundary_head
         replace(job, trainable="scorer")
     with pytest.raises(RigError, match="first_round"):
         replace(job, first_round=0)
+    with pytest.raises(RigError, match="sharpness"):
+        replace(job, sharpness=0.0)
+    assert load_pretrained(SkeletonGenerator, job.out).config.pointer_sharpness == 3.0  # the generator's own kept
 
 
 def test_pointer_sharpness_is_the_lowest_cd_that_does_not_over_generate_more():

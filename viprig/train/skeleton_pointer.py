@@ -17,6 +17,7 @@ Checkpoints after every phase; ``--resume`` continues from the last finished one
 from __future__ import annotations
 
 import copy
+import dataclasses
 import time
 from dataclasses import dataclass
 from functools import partial
@@ -88,6 +89,9 @@ class SkeletonPointerJob:
         first_round: the DAgger round the job's first rollouts are (round r decodes ``pool[(r - 1) * rollouts:]``).
             Above 1 the job continues an earlier one whose ``generator`` already carries its pointer: the
             teacher-forcing phase alone is not repeated (its examples still join every fit).
+        sharpness: the decoding sharpness the saved generator carries (`SkeletonGeneratorConfig.pointer_sharpness`;
+            None: the generator's own). Training never sees it; it is the value `viprig.train.pointer_sharpness`
+            would otherwise write afterwards.
         seed: seeds data order and prompts.
     """
 
@@ -113,9 +117,12 @@ class SkeletonPointerJob:
     expert_stop_ratio: float | None = 1.25
     trainable: str = "pointer"
     first_round: int = 1
+    sharpness: float | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.sharpness is not None and self.sharpness <= 0:
+            raise RigError(f"sharpness must be positive; got {self.sharpness}")
         if self.trainable not in TRAINABLE:
             raise RigError(f"trainable must be one of {TRAINABLE}; got {self.trainable!r}")
         if self.first_round < 1:
@@ -366,6 +373,10 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
         "job": "SkeletonPointerJob", "data": f"{job.data} (split {job.split}, {len(pool)} samples)",
         "log": state["log"], "wall_time_s": round(time.perf_counter() - t0, 1),
     }  # fmt: skip
+    if job.sharpness is not None:
+        gen.config = dataclasses.replace(gen.config, pointer_sharpness=float(job.sharpness))
+        gen.pointer.sharpness = float(job.sharpness)
+        card["pointer sharpness"] = f"{job.sharpness:g}, set by the job (not chosen on val)"
     save_pretrained(gen, gen.config, out, card=card)
     return {"out": str(out), "log": state["log"]}
 
