@@ -90,14 +90,14 @@ class SkeletonPointerJob:
             Above 1 the job continues an earlier one whose ``generator`` already carries its pointer: the
             teacher-forcing phase alone is not repeated (its examples still join every fit).
         sharpness: the decoding sharpness the saved generator carries (`SkeletonGeneratorConfig.pointer_sharpness`;
-            None: the generator's own). Training never sees it; it is the value `viprig.train.pointer_sharpness`
-            would otherwise write afterwards.
+            3, as shipped; None: the generator's own). Training never sees it; it is the value that
+            `viprig.train.pointer_sharpness` would otherwise write afterwards.
         seed: seeds data order and prompts.
     """
 
     generator: str = "runs/skeleton-generator-fresh"
     visual: str = "assets/checkpoints/visual-encoder"
-    data: str = "data/synthrig-fresh"
+    data: str = "data/synthrig-fresh2"
     split: str = "train"
     max_samples: int = 600
     out: str = "runs/skeleton-pointer"
@@ -117,7 +117,7 @@ class SkeletonPointerJob:
     expert_stop_ratio: float | None = 1.25
     trainable: str = "pointer"
     first_round: int = 1
-    sharpness: float | None = None
+    sharpness: float | None = 3.0
     seed: int = 0
 
     def __post_init__(self) -> None:
