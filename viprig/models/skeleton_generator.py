@@ -20,7 +20,7 @@ With ``prompt_tokens=None`` the generator is exactly the backbone (the paper's U
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import torch
@@ -166,6 +166,13 @@ class SkeletonGenerator(nn.Module):
     def pointer_parameters(self) -> list[nn.Parameter]:
         """The parameters of the pointer stage (none without a pointer)."""
         return [] if self.pointer is None else list(self.pointer.parameters())
+
+    def set_pointer_sharpness(self, sharpness: float) -> None:
+        """Decode with the pointer's copy sharpened by ``sharpness``, and save it so: config and pointer agree."""
+        if self.pointer is None:
+            raise RigError("This generator has no sketch pointer to sharpen.")
+        self.config = replace(self.config, pointer_sharpness=float(sharpness))
+        self.pointer.sharpness = float(sharpness)
 
     def encode_prompt(self, prompt_tokens: torch.Tensor) -> torch.Tensor:
         """``Z_skel = R_skel(E_vis(I))``: (B, M, media_dim) visual tokens of the skeletal prompt → (B, K, D)."""

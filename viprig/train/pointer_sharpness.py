@@ -13,7 +13,6 @@ Greedy decoding is deterministic: the same weights and grid give the same choice
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
@@ -72,8 +71,7 @@ def main() -> None:
     cases = [c.prepare() for c in synth_cases("val", args.n_val)]
     rows = sharpness_table(base, gen, cases, args.grid)
     best = best_sharpness(rows)
-    gen.config = dataclasses.replace(gen.config, pointer_sharpness=best)
-    gen.pointer.sharpness = best
+    gen.set_pointer_sharpness(best)
     out = Path(args.out)
     card = {"summary": f"pointer sharpness {best:g} chosen on {len(cases)} SynthRig val characters, free decoding",
             "sharpness_table": rows, "command": " ".join(["python -m viprig.train.pointer_sharpness", args.weights,

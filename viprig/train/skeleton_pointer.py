@@ -17,7 +17,6 @@ Checkpoints after every phase; ``--resume`` continues from the last finished one
 from __future__ import annotations
 
 import copy
-import dataclasses
 import time
 from dataclasses import dataclass
 from functools import partial
@@ -374,8 +373,7 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
         "log": state["log"], "wall_time_s": round(time.perf_counter() - t0, 1),
     }  # fmt: skip
     if job.sharpness is not None:
-        gen.config = dataclasses.replace(gen.config, pointer_sharpness=float(job.sharpness))
-        gen.pointer.sharpness = float(job.sharpness)
+        gen.set_pointer_sharpness(job.sharpness)
         card["pointer sharpness"] = f"{job.sharpness:g}, set by the job (not chosen on val)"
     save_pretrained(gen, gen.config, out, card=card)
     return {"out": str(out), "log": state["log"]}
