@@ -4,6 +4,7 @@ the pointer, teacher forcing and decoding reading the same inputs, and a pointer
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from _tiny_models import tiny_generator
 from _toy import cross
@@ -16,6 +17,7 @@ from viprig.models.sketch_pointer import (
     PointerState,
     SketchPointer,
     collate,
+    count_feature,
     sequence_inputs,
 )
 from viprig.tokenizer import BOS, BRANCH, EOS, NUM_BINS, SkeletonTokenizer
@@ -62,6 +64,19 @@ def test_state_phases_follow_the_grammar():
     assert x.phase[0] == PHASE_BOUNDARY and x.phase[1] == PHASE_JOINT
     # drawn exactly, every drawn joint is covered by the end, and none before the first joint
     assert x.feats[0, :, 0].max() == 0 and x.feats[-1, :, 0].min() > 0.9
+
+
+def test_count_feature_is_the_ratio_up_to_twice_the_drawing_and_keeps_growing_past_it():
+    assert [count_feature(n, 4) for n in (0, 2, 4, 8)] == [0.0, 0.5, 1.0, 2.0]
+    assert count_feature(9, 4) == pytest.approx(2.0 + np.log(9 / 8))
+    assert count_feature(82, 2) == pytest.approx(2 + np.log(20.5))  # 82 joints for 2 drawn: no longer read as 4
+    grid = [count_feature(n, 2) for n in range(200)]
+    assert all(b > a for a, b in zip(grid, grid[1:]))  # a run-on decode never reads as a shorter one
+    # the state feeds it to the pointer at every step with a say: 6 joints decoded over a 2-joint drawing
+    state = PointerState(np.array([[0.0, 0.0, 0.0], [0.0, 0.5, 0.0]]), np.array([[0, 1]]), np.tile(FRONT, (2, 1)))
+    for tok in [BOS] + [100, 100, 100] * 3 + [120, 130, 140] * 3:
+        state.step(tok)
+    assert state.inputs()[0] == PHASE_BOUNDARY and state.inputs()[2][5] == pytest.approx(2 + np.log(1.5))
 
 
 def test_fresh_pointer_leaves_the_generator_unchanged():

@@ -377,7 +377,7 @@ def test_pointer_job_continues_a_trained_pointer_training_only_its_boundary_head
     sharp = load_pretrained(SkeletonGenerator, first.out)
     assert sharp.config.pointer_sharpness == sharp.pointer.sharpness == 3.0  # saved to decode as the job says
     job = replace(first, generator=first.out, out=str(tmp_path / "ptr2"), trainable="boundary", first_round=2,
-                  sharpness=None)  # fmt: skip
+                  sharpness=None, eos_shift=4.0)  # fmt: skip
     gen, _ = build(job)
     head = {id(q) for q in gen.pointer.boundary.parameters()}
     assert {id(q) for q in trainable_parameters(gen)} == head
@@ -393,7 +393,27 @@ def test_pointer_job_continues_a_trained_pointer_training_only_its_boundary_head
         replace(job, first_round=0)
     with pytest.raises(RigError, match="sharpness"):
         replace(job, sharpness=0.0)
+    with pytest.raises(RigError, match="eos_shift"):
+        replace(job, eos_shift=-1.0)
     assert load_pretrained(SkeletonGenerator, job.out).config.pointer_sharpness == 3.0  # the generator's own kept
+
+
+def test_stop_odds_shift_moves_eos_at_joint_boundaries_only():
+    from viprig.models.sketch_pointer import PHASE_BOUNDARY, PHASE_JOINT, PHASE_NONE
+    from viprig.tokenizer import EOS
+    from viprig.train.skeleton_pointer import shift_stop_odds
+
+    V = 267
+    logp = torch.full((2, 3, V), -float(np.log(V)))  # uniform generator
+    phase = torch.tensor([[PHASE_NONE, PHASE_BOUNDARY, PHASE_JOINT], [PHASE_BOUNDARY, PHASE_BOUNDARY, PHASE_NONE]])
+    out = shift_stop_odds(logp, phase, torch.tensor([float(np.log(2.0)), -float(np.log(2.0))]))
+    assert torch.allclose(out.exp().sum(-1), torch.ones(2, 3))
+    # raised by ln 2: EOS weighs 2 of V + 1; lowered by ln 2: 1/2 of V - 1/2; elsewhere uniform
+    assert out[0, 1, EOS].exp().item() == pytest.approx(2 / (V + 1))
+    assert out[0, 1, 0].exp().item() == pytest.approx(1 / (V + 1))
+    assert out[1, 0, EOS].exp().item() == pytest.approx(0.5 / (V - 0.5))
+    for b, t in [(0, 0), (0, 2), (1, 2)]:
+        assert torch.allclose(out[b, t], logp[b, t])
 
 
 def test_pointer_sharpness_is_the_lowest_cd_that_does_not_over_generate_more():

@@ -69,6 +69,17 @@ class PointerInputs:
         return cls(*(np.stack([r[i] for r in rows]) for i in range(6)))
 
 
+def count_feature(decoded: int, drawn: int) -> float:
+    """How far decoding has gone through the drawing: decoded over drawn joints, continued past 2 as 2 + ln(ratio / 2).
+
+    Capped at 2 (as the pointer was first trained), 82 decoded joints for a 2-joint drawing read as 4 and the
+    boundary head could not tell a run-on decode from a long drawing; the log keeps the range the head trained on
+    and still grows. Continuous, and equal to the plain ratio up to 2.
+    """
+    r = decoded / drawn
+    return r if r <= 2.0 else 2.0 + float(np.log(r / 2.0))
+
+
 class PointerState:
     """Where decoding stands relative to the drawing; consumes tokens in the grammar's order, BOS first.
 
@@ -155,7 +166,7 @@ class PointerState:
             if self.unit:
                 feats[:, 4] = np.linalg.norm(at[:, : len(self.unit)] - np.array(self.unit, np.float64), axis=1) / 8.0
             glob[:] = [1.0, axis / 3.0, float(unc.mean()), 1.0 - float(self.cover.min()), 0.0,
-                       min(len(self.joints) / N, 2.0), 1.0]  # fmt: skip
+                       count_feature(len(self.joints), N), 1.0]  # fmt: skip
             return phase, feats, glob, idx, mu, ray
         mu, ray = self.mu[:, axis], np.abs(self.rays[:, axis])
         idx = np.clip(np.rint(mu), 0, NUM_BINS - 1).astype(np.int64)
@@ -182,7 +193,7 @@ class PointerState:
         unc = self.uncovered
         open_near = float(any(unc[j] for k in np.flatnonzero(nearest) for j in self.adj[k]))
         glob[:] = [float(has_anchor), axis / 3.0, float(unc.mean()), 1.0 - float(self.cover.min()),
-                   open_near, min(len(self.joints) / N, 2.0), 0.0]  # fmt: skip
+                   open_near, count_feature(len(self.joints), N), 0.0]  # fmt: skip
         return phase, feats, glob, idx, mu, ray
 
 

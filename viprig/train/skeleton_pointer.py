@@ -31,7 +31,7 @@ from ..models.decode_options import DecodeOptions
 from ..models.skeleton_backbone import next_token_loss
 from ..models.skeleton_generator import SkeletonGenerator
 from ..models.sketch_guidance import SketchGuide
-from ..models.sketch_pointer import PointerInputs, PointerState, collate
+from ..models.sketch_pointer import PHASE_BOUNDARY, PointerInputs, PointerState, collate
 from ..tokenizer import EOS, PAD, GrammarState, SkeletonTokenizer
 from .common import default_view, image_tensor, load_synth, sample_seed
 from .loop import seed_everything_for_job
@@ -88,6 +88,10 @@ class SkeletonPointerJob:
         first_round: the DAgger round the job's first rollouts are (round r decodes ``pool[(r - 1) * rollouts:]``).
             Above 1 the job continues an earlier one whose ``generator`` already carries its pointer: the
             teacher-forcing phase alone is not repeated (its examples still join every fit).
+        eos_shift: stop-odds augmentation (0: none). In every fitting step each sequence's cached generator log p(EOS)
+            at the joint boundaries is shifted by one draw from U(-eos_shift, eos_shift) nats (`shift_stop_odds`), so
+            the boundary head learns when to stop from the drawing and overrules a stop prior that is off: on real
+            characters the generator, trained on SynthRig's 9+ joint rigs, puts EOS ~14 nats down after two joints.
         sharpness: the decoding sharpness the saved generator carries (`SkeletonGeneratorConfig.pointer_sharpness`;
             3, as shipped; None: the generator's own). Training never sees it; it is the value that
             `viprig.train.pointer_sharpness` would otherwise write afterwards.
@@ -116,6 +120,7 @@ class SkeletonPointerJob:
     expert_stop_ratio: float | None = 1.25
     trainable: str = "pointer"
     first_round: int = 1
+    eos_shift: float = 0.0
     sharpness: float | None = 3.0
     seed: int = 0
 
@@ -124,6 +129,8 @@ class SkeletonPointerJob:
             raise RigError(f"sharpness must be positive; got {self.sharpness}")
         if self.trainable not in TRAINABLE:
             raise RigError(f"trainable must be one of {TRAINABLE}; got {self.trainable!r}")
+        if self.eos_shift < 0:
+            raise RigError(f"eos_shift is a spread in nats, not negative; got {self.eos_shift}")
         if self.first_round < 1:
             raise RigError(f"first_round counts DAgger rounds from 1; got {self.first_round}")
 
@@ -292,11 +299,29 @@ def batch_of(examples: list[_Example]) -> dict[str, torch.Tensor]:
     return {"logp": logp, "target": target, **collate([e.inputs for e in examples], T)}
 
 
+def shift_stop_odds(logp: torch.Tensor, phase: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """A generator whose stop prior is off by ``delta`` nats: log p(EOS) raised by ``delta`` at joint boundaries.
+
+    Args:
+        logp: (B, T, V) log-softmax of the generator.
+        phase: (B, T) the pointer's phases (`collate`); only ``PHASE_BOUNDARY`` steps move.
+        delta: (B,) one shift per sequence.
+
+    Returns:
+        (B, T, V) renormalized log-probabilities (unchanged off the boundaries).
+    """
+    shift = torch.zeros_like(logp)
+    shift[..., EOS] = (phase == PHASE_BOUNDARY).to(logp.dtype) * delta[:, None].to(logp.dtype)
+    return torch.log_softmax(logp + shift, dim=-1)
+
+
 def fit_pointer(gen: SkeletonGenerator, examples: list[_Example], *, steps: int, batch_size: int, lr: float,
-                seed: int, first_rollout: int = 0, rollout_share: float = 0.0) -> list[float]:  # fmt: skip
+                seed: int, first_rollout: int = 0, rollout_share: float = 0.0,
+                eos_shift: float = 0.0) -> list[float]:  # fmt: skip
     """Adam on the pointer alone over ``examples``; returns the loss of every step.
 
     ``examples[first_rollout:]`` are rollouts; with a ``rollout_share`` that share of each batch is drawn from them.
+    ``eos_shift``: `SkeletonPointerJob.eos_shift`.
     """
     loss_fn = PointerLoss(gen)
     opt = torch.optim.Adam(trainable_parameters(gen), lr=lr)
@@ -310,7 +335,11 @@ def fit_pointer(gen: SkeletonGenerator, examples: list[_Example], *, steps: int,
                                   split + rng.choice(len(examples) - split, size=k, replace=False)])  # fmt: skip
         else:
             idx = rng.choice(len(examples), size=n, replace=False)
-        loss = loss_fn(**batch_of([examples[i] for i in idx]))
+        batch = batch_of([examples[i] for i in idx])
+        if eos_shift:
+            delta = torch.from_numpy(rng.uniform(-eos_shift, eos_shift, size=len(idx)))
+            batch["logp"] = shift_stop_odds(batch["logp"], batch["phase"], delta)
+        loss = loss_fn(**batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -357,7 +386,7 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
             examples += [e for e in new if e is not None]
         losses = fit_pointer(gen, examples, steps=job.steps, batch_size=job.batch_size, lr=job.lr,
                              seed=job.seed + phase, first_rollout=len(pool),
-                             rollout_share=job.rollout_share)  # fmt: skip
+                             rollout_share=job.rollout_share, eos_shift=job.eos_shift)  # fmt: skip
         state["log"].append({"phase": phase, "examples": len(examples), "loss_first": losses[0],
                              "loss_last": float(np.mean(losses[-20:])), "s": time.perf_counter() - t0})  # fmt: skip
         state.update(phase=phase + 1, pointer=gen.pointer.state_dict())
