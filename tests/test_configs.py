@@ -124,7 +124,7 @@ def build(name: str, cfg) -> tuple[torch.nn.Module, list[torch.nn.Parameter], di
     if name == "skeleton-pointer":
         from viprig.models.skeleton_generator import SkeletonGenerator, SkeletonGeneratorConfig
         from viprig.models.sketch_pointer import PointerState, sequence_inputs
-        from viprig.train.skeleton_pointer import PointerLoss, _Example, batch_of, set_trainable, trainable_parameters
+        from viprig.train.pointer_fit import Example, PointerLoss, batch_of, set_trainable, trainable_parameters
 
         bb = _skeleton_backbone().config
         gen = SkeletonGenerator(SkeletonGeneratorConfig(backbone=bb, media_dim=MEDIA, pointer=True,
@@ -135,7 +135,7 @@ def build(name: str, cfg) -> tuple[torch.nn.Module, list[torch.nn.Parameter], di
         edges = [(j, int(p)) for j, p in enumerate(sk.parents) if p >= 0]
         state = PointerState(sk.joints + 0.01, edges, [[0.0, 0.0, -1.0]] * sk.num_joints)
         logp = torch.log_softmax(torch.randn(len(tokens) - 1, bb.vocab_size, generator=g), -1)
-        ex = _Example(logp, torch.tensor(tokens[1:]), sequence_inputs(state, tokens))
+        ex = Example(logp, torch.tensor(tokens[1:]), sequence_inputs(state, tokens))
         return PointerLoss(gen), trainable_parameters(gen), batch_of([ex, ex])
     if name == "skinning-backbone":
         from viprig.models.skinning_backbone import SkinningBackbone

@@ -368,7 +368,8 @@ def test_pointer_job_trains_only_the_pointer_with_dagger_rounds_and_resumes(tmp_
 
 
 def test_pointer_job_continues_a_trained_pointer_training_only_its_boundary_head(tmp_path, frozen_parts):
-    from viprig.train.skeleton_pointer import SkeletonPointerJob, build, train_pointer, trainable_parameters
+    from viprig.train.pointer_fit import trainable_parameters
+    from viprig.train.skeleton_pointer import SkeletonPointerJob, build, train_pointer
 
     gen_dir, vis, samples = _pointer_base(tmp_path, frozen_parts)
     first = SkeletonPointerJob(generator=gen_dir, visual=vis, out=str(tmp_path / "ptr"), hidden=4,
@@ -398,10 +399,21 @@ def test_pointer_job_continues_a_trained_pointer_training_only_its_boundary_head
     assert load_pretrained(SkeletonGenerator, job.out).config.pointer_sharpness == 3.0  # the generator's own kept
 
 
+def test_pointer_pool_spreads_real_rigs_evenly_and_refuses_a_share_of_one():
+    from viprig.train.skeleton_pointer import SkeletonPointerJob, spread
+
+    pool = spread(list(range(6)), ["a", "b", "c"])
+    assert pool == [0, "a", 1, 2, "b", 3, 4, "c", 5]  # both in order; every third item real, as each round slices it
+    assert spread([1, 2], []) == [1, 2]
+    for bad in (1.0, -0.1):
+        with pytest.raises(RigError, match="real_fraction"):
+            SkeletonPointerJob(real_fraction=bad)
+
+
 def test_stop_odds_shift_moves_eos_at_joint_boundaries_only():
     from viprig.models.sketch_pointer import PHASE_BOUNDARY, PHASE_JOINT, PHASE_NONE
     from viprig.tokenizer import EOS
-    from viprig.train.skeleton_pointer import shift_stop_odds
+    from viprig.train.pointer_fit import shift_stop_odds
 
     V = 267
     logp = torch.full((2, 3, V), -float(np.log(V)))  # uniform generator

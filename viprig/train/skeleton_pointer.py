@@ -28,13 +28,13 @@ from tqdm.auto import tqdm
 
 from ..errors import RigError
 from ..models.decode_options import DecodeOptions
-from ..models.skeleton_backbone import next_token_loss
 from ..models.skeleton_generator import SkeletonGenerator
 from ..models.sketch_guidance import SketchGuide
-from ..models.sketch_pointer import PHASE_BOUNDARY, PointerInputs, PointerState, collate
-from ..tokenizer import EOS, PAD, GrammarState, SkeletonTokenizer
+from ..models.sketch_pointer import PointerInputs, PointerState
+from ..tokenizer import EOS, GrammarState, SkeletonTokenizer
 from .common import default_view, image_tensor, load_synth, sample_seed
 from .loop import seed_everything_for_job
+from .pointer_fit import Example, fit_pointer, set_trainable
 from .skeleton import point_features
 
 TRAINABLE = ("pointer", "boundary")
@@ -92,6 +92,10 @@ class SkeletonPointerJob:
             at the joint boundaries is shifted by one draw from U(-eos_shift, eos_shift) nats (`shift_stop_odds`), so
             the boundary head learns when to stop from the drawing and overrules a stop prior that is off: on real
             characters the generator, trained on SynthRig's 9+ joint rigs, puts EOS ~14 nats down after two joints.
+        real_fraction: share of the samples that are augmented real-train rigs (``train`` split; 0: SynthRig only;
+            < 1), spread evenly through the pool so that every round's rollouts take them in the same share. The
+            frozen generator never saw a real rig, so they are fair data here.
+        real_root: the real-rigs-train folder ("" = `viprig.real_rigs.REAL_TRAIN`).
         sharpness: the decoding sharpness the saved generator carries (`SkeletonGeneratorConfig.pointer_sharpness`;
             3, as shipped; None: the generator's own). Training never sees it; it is the value that
             `viprig.train.pointer_sharpness` would otherwise write afterwards.
@@ -121,6 +125,8 @@ class SkeletonPointerJob:
     trainable: str = "pointer"
     first_round: int = 1
     eos_shift: float = 0.0
+    real_fraction: float = 0.0
+    real_root: str = ""
     sharpness: float | None = 3.0
     seed: int = 0
 
@@ -131,15 +137,10 @@ class SkeletonPointerJob:
             raise RigError(f"trainable must be one of {TRAINABLE}; got {self.trainable!r}")
         if self.eos_shift < 0:
             raise RigError(f"eos_shift is a spread in nats, not negative; got {self.eos_shift}")
+        if not 0.0 <= self.real_fraction < 1.0:
+            raise RigError(f"real_fraction is a share in [0, 1); got {self.real_fraction}")
         if self.first_round < 1:
             raise RigError(f"first_round counts DAgger rounds from 1; got {self.first_round}")
-
-
-@dataclass
-class _Example:
-    logp: torch.Tensor  # (T, V) float16 log-softmax of the frozen generator
-    target: torch.Tensor  # (T,) next token (PAD-free)
-    inputs: PointerInputs
 
 
 @dataclass
@@ -173,17 +174,6 @@ def build(job: SkeletonPointerJob) -> tuple[SkeletonGenerator, torch.nn.Module]:
         raise RigError(f"{job.generator} does not match the pointer generator: {missing[:3]} {unexpected[:3]}")
     set_trainable(gen, job.trainable)
     return gen.eval(), load_pretrained(VisualEncoder, job.visual).requires_grad_(False).eval()
-
-
-def set_trainable(gen: SkeletonGenerator, trainable: str) -> None:
-    """Freeze ``gen`` but the pointer parameters ``trainable`` names (`SkeletonPointerJob.trainable`)."""
-    gen.requires_grad_(False)
-    (gen.pointer.boundary if trainable == "boundary" else gen.pointer).requires_grad_(True)
-
-
-def trainable_parameters(gen: SkeletonGenerator) -> list[torch.nn.Parameter]:
-    """The pointer parameters `set_trainable` left trainable (all of them, or the boundary head's)."""
-    return [q for q in gen.pointer_parameters() if q.requires_grad]
 
 
 @torch.no_grad()
@@ -221,7 +211,7 @@ def prompted(samples: list, gen: SkeletonGenerator, visual, seed: int, partial_s
 
 
 @torch.no_grad()
-def teacher_example(p: _Prompted, gen: SkeletonGenerator) -> _Example:
+def teacher_example(p: _Prompted, gen: SkeletonGenerator) -> Example:
     """The target rig's tokens with the frozen generator's logits and the pointer's inputs."""
     from ..models.sketch_pointer import sequence_inputs
     from ..prompts.positions import anchor_positions
@@ -230,11 +220,11 @@ def teacher_example(p: _Prompted, gen: SkeletonGenerator) -> _Example:
     t = torch.tensor(tokens)[None]
     anchors = torch.from_numpy(anchor_positions(p.view, tokens))[None, :-1] if gen.config.spatial else None
     logits = gen.forward(p.latents, t[:, :-1], p.prompt, anchors, p.pixels)[0]
-    return _Example(torch.log_softmax(logits, -1).half(), t[0, 1:], sequence_inputs(p.fresh(), tokens))
+    return Example(torch.log_softmax(logits, -1).half(), t[0, 1:], sequence_inputs(p.fresh(), tokens))
 
 
 @torch.no_grad()
-def rollout_example(p: _Prompted, gen: SkeletonGenerator, job: SkeletonPointerJob) -> _Example | None:
+def rollout_example(p: _Prompted, gen: SkeletonGenerator, job: SkeletonPointerJob) -> Example | None:
     """The pointer decodes freely; each visited state is labelled by the ground-truth expert (module docstring),
     whose spreads and claim test are the ``expert_*`` fields of ``job``."""
     from ..prompts.positions import view_positions
@@ -274,77 +264,7 @@ def rollout_example(p: _Prompted, gen: SkeletonGenerator, job: SkeletonPointerJo
         pass  # a rollout that cannot close the tree still labels the states it visited
     if not rows:
         return None
-    return _Example(torch.stack(logps), torch.tensor(targets), PointerInputs.stack(rows))
-
-
-class PointerLoss(torch.nn.Module):
-    """``(logp, target, **inputs) -> CE`` of the frozen generator's cached logits plus the pointer's bias."""
-
-    def __init__(self, generator: SkeletonGenerator) -> None:
-        super().__init__()
-        self.generator = generator
-
-    def forward(self, logp: torch.Tensor, target: torch.Tensor, **inputs: torch.Tensor) -> torch.Tensor:
-        """``logp`` (B, T, V) cached log-softmax, ``target`` (B, T) next tokens (PAD ignored), `collate` inputs."""
-        return next_token_loss(logp + self.generator.pointer(logp, inputs), target, PAD)
-
-
-def batch_of(examples: list[_Example]) -> dict[str, torch.Tensor]:
-    """Examples padded to one (B, T) batch for `PointerLoss`."""
-    T = max(len(e.target) for e in examples)
-    logp = torch.zeros(len(examples), T, examples[0].logp.shape[-1])
-    target = torch.full((len(examples), T), PAD, dtype=torch.long)
-    for i, e in enumerate(examples):
-        logp[i, : len(e.target)], target[i, : len(e.target)] = e.logp.float(), e.target
-    return {"logp": logp, "target": target, **collate([e.inputs for e in examples], T)}
-
-
-def shift_stop_odds(logp: torch.Tensor, phase: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
-    """A generator whose stop prior is off by ``delta`` nats: log p(EOS) raised by ``delta`` at joint boundaries.
-
-    Args:
-        logp: (B, T, V) log-softmax of the generator.
-        phase: (B, T) the pointer's phases (`collate`); only ``PHASE_BOUNDARY`` steps move.
-        delta: (B,) one shift per sequence.
-
-    Returns:
-        (B, T, V) renormalized log-probabilities (unchanged off the boundaries).
-    """
-    shift = torch.zeros_like(logp)
-    shift[..., EOS] = (phase == PHASE_BOUNDARY).to(logp.dtype) * delta[:, None].to(logp.dtype)
-    return torch.log_softmax(logp + shift, dim=-1)
-
-
-def fit_pointer(gen: SkeletonGenerator, examples: list[_Example], *, steps: int, batch_size: int, lr: float,
-                seed: int, first_rollout: int = 0, rollout_share: float = 0.0,
-                eos_shift: float = 0.0) -> list[float]:  # fmt: skip
-    """Adam on the pointer alone over ``examples``; returns the loss of every step.
-
-    ``examples[first_rollout:]`` are rollouts; with a ``rollout_share`` that share of each batch is drawn from them.
-    ``eos_shift``: `SkeletonPointerJob.eos_shift`.
-    """
-    loss_fn = PointerLoss(gen)
-    opt = torch.optim.Adam(trainable_parameters(gen), lr=lr)
-    rng = np.random.default_rng(seed)
-    n, split = min(batch_size, len(examples)), first_rollout
-    k = min(round(rollout_share * n), len(examples) - split) if 0 < split < len(examples) else 0
-    losses = []
-    for _ in tqdm(range(steps), desc="pointer", leave=False):
-        if k:
-            idx = np.concatenate([rng.choice(split, size=min(n - k, split), replace=False),
-                                  split + rng.choice(len(examples) - split, size=k, replace=False)])  # fmt: skip
-        else:
-            idx = rng.choice(len(examples), size=n, replace=False)
-        batch = batch_of([examples[i] for i in idx])
-        if eos_shift:
-            delta = torch.from_numpy(rng.uniform(-eos_shift, eos_shift, size=len(idx)))
-            batch["logp"] = shift_stop_odds(batch["logp"], batch["phase"], delta)
-        loss = loss_fn(**batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        losses.append(float(loss.detach()))
-    return losses
+    return Example(torch.stack(logps), torch.tensor(targets), PointerInputs.stack(rows))
 
 
 def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = False) -> dict:
@@ -401,6 +321,11 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
         "job": "SkeletonPointerJob", "data": f"{job.data} (split {job.split}, {len(pool)} samples)",
         "log": state["log"], "wall_time_s": round(time.perf_counter() - t0, 1),
     }  # fmt: skip
+    if job.real_fraction:
+        card["real rigs"] = (
+            f"{job.real_fraction:g} of the samples are augmented rigs of the real-train train split "
+            f"({job.real_root or 'viprig.real_rigs.REAL_TRAIN'})"
+        )
     if job.sharpness is not None:
         gen.set_pointer_sharpness(job.sharpness)
         card["pointer sharpness"] = f"{job.sharpness:g}, set by the job (not chosen on val)"
@@ -408,6 +333,21 @@ def train_pointer(job: SkeletonPointerJob, samples: list, *, resume: bool = Fals
     return {"out": str(out), "log": state["log"]}
 
 
+def spread(first: list, second: list) -> list:
+    """``first`` and ``second`` merged in order, ``second``'s items evenly spaced among ``first``'s."""
+    keyed = [((i + 0.5) / len(first), 0, x) for i, x in enumerate(first)]
+    keyed += [((k + 0.5) / len(second), 1, x) for k, x in enumerate(second)]
+    return [x for *_, x in sorted(keyed, key=lambda t: t[:2])]
+
+
 def run(job: SkeletonPointerJob, *, resume: bool = False) -> dict:
-    """The ``skeleton-pointer`` job: read ``job.data`` and train (see `train_pointer`)."""
-    return train_pointer(job, load_synth(job.data, job.split, job.max_samples), resume=resume)
+    """The ``skeleton-pointer`` job: read ``job.data`` (and the real rigs ``job.real_fraction`` asks for) and train
+    (see `train_pointer`)."""
+    from .common import real_example_count, train_rigs
+    from .skeleton import real_samples
+
+    samples = load_synth(job.data, job.split, job.max_samples)
+    n_real = real_example_count(len(samples), job.real_fraction)
+    if n_real:
+        samples = spread(samples, real_samples(train_rigs(job.real_root), n_real, job.seed, len(samples)))
+    return train_pointer(job, samples, resume=resume)
