@@ -24,6 +24,7 @@ DOCS = Path(__file__).resolve().parents[2] / "docs"
 # recipe" ones the same variants retrained on characters the backbone never saw (issue 18, item 6)
 SECTIONS = (
     "skeleton",
+    "skeleton, full protocol",
     "skeleton, real rigs",
     "skeleton, prompt path",
     "skeleton ablations",
