@@ -68,9 +68,9 @@ def shift_stop_odds(logp: torch.Tensor, phase: torch.Tensor, delta: torch.Tensor
     Returns:
         (B, T, V) renormalized log-probabilities (unchanged off the boundaries).
     """
-    shift = torch.zeros_like(logp)
-    shift[..., EOS] = (phase == PHASE_BOUNDARY).to(logp.dtype) * delta[:, None].to(logp.dtype)
-    return torch.log_softmax(logp + shift, dim=-1)
+    shifted = logp.clone()
+    shifted[..., EOS] += (phase == PHASE_BOUNDARY).to(logp.dtype) * delta[:, None].to(logp.dtype)
+    return torch.log_softmax(shifted, dim=-1)
 
 
 def fit_pointer(gen: SkeletonGenerator, examples: list[Example], *, steps: int, batch_size: int, lr: float,

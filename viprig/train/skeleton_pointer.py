@@ -32,10 +32,10 @@ from ..models.skeleton_generator import SkeletonGenerator
 from ..models.sketch_guidance import SketchGuide
 from ..models.sketch_pointer import PointerInputs, PointerState
 from ..tokenizer import EOS, GrammarState, SkeletonTokenizer
-from .common import default_view, image_tensor, load_synth, sample_seed
+from .common import default_view, image_tensor, load_synth, real_example_count, sample_seed, train_rigs
 from .loop import seed_everything_for_job
 from .pointer_fit import Example, fit_pointer, set_trainable
-from .skeleton import point_features
+from .skeleton import point_features, real_samples
 
 TRAINABLE = ("pointer", "boundary")
 
@@ -343,9 +343,6 @@ def spread(first: list, second: list) -> list:
 def run(job: SkeletonPointerJob, *, resume: bool = False) -> dict:
     """The ``skeleton-pointer`` job: read ``job.data`` (and the real rigs ``job.real_fraction`` asks for) and train
     (see `train_pointer`)."""
-    from .common import real_example_count, train_rigs
-    from .skeleton import real_samples
-
     samples = load_synth(job.data, job.split, job.max_samples)
     n_real = real_example_count(len(samples), job.real_fraction)
     if n_real:
