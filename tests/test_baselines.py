@@ -136,3 +136,24 @@ def test_bone_heat_of_a_large_mesh_is_solved_on_clusters_and_stays_close(monkeyp
     np.testing.assert_allclose(coarse.sum(1), 1, atol=1e-5)
     assert len(np.unique(coarse, axis=0)) <= len(V) // 3 + 1  # one weight row per cluster
     assert np.abs(coarse - full).sum(1).mean() < 0.06  # a smooth field, sampled a third as densely (0.024)
+
+
+def test_nearest_owned_segment_is_the_first_of_tied_minima():
+    from viprig.baselines.bone_heat import _nearest_owned
+
+    owner = np.array([0, 1, 1, 1, 2, 3, 3])  # joint 1 branches into three segments, joint 3 into two
+    d = np.array([[5.0, 2, 1, 1, 7, 3, 3], [1, 0.5, 4, 0.5, 2, 9, 8]])
+    dist, seg = _nearest_owned(d, owner, 4)
+    np.testing.assert_array_equal(dist, [[5, 1, 7, 3], [1, 0.5, 2, 8]])
+    np.testing.assert_array_equal(seg, [[0, 2, 4, 5], [0, 1, 4, 6]])  # ties go to the first segment
+
+
+def test_bone_heat_solve_split_over_two_threads_is_the_same_to_the_bit(monkeypatch):
+    import viprig.baselines.bone_heat as bh
+
+    V, F = tube()
+    branching = Skeleton(np.array([[0, -0.8, 0], [0, 0, 0], [0, 0.8, 0], [0.2, 0.4, 0]]), np.array([-1, 0, 1, 1]))
+    monkeypatch.setattr(bh, "SPLIT_SOLVE_ENTRIES", 10**12)
+    whole = bone_heat_weights(V, F, branching)
+    monkeypatch.setattr(bh, "SPLIT_SOLVE_ENTRIES", 0)
+    np.testing.assert_array_equal(bone_heat_weights(V, F, branching), whole)

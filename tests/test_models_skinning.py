@@ -10,7 +10,8 @@ from _tiny_models import VIS_DIM, batch, tiny_config
 from viprig.errors import RigError
 from viprig.hub import load_pretrained, save_pretrained
 from viprig.models.shape_encoder import ShapeEncoderConfig
-from viprig.models.skinning_backbone import SkinningBackbone, joint_inputs, kl_loss
+from viprig.models.skinning_backbone import SkinningBackbone, kl_loss
+from viprig.models.skinning_layers import joint_inputs
 from viprig.models.skinning_predictor import (
     VARIANTS,
     SkinningPredictor,

@@ -39,6 +39,9 @@ ASSETS = Path(__file__).resolve().parent.parent / "assets"
 DEFAULT_CHECKPOINTS = ASSETS / "checkpoints"
 PIPELINE_CONFIG = "pipeline.json"  # beside the model folders: how the Rigger uses them
 SHAPE_SEED = 0  # surface samples for the shape encoder: fixed, so a mesh always gets the same latents
+# Up to this many vertices the skinning prior is computed on a worker thread while the network runs (above it, alone
+# first: the two peaks would add up; 164k vertices would need 1.1 GB instead of 0.9)
+PRIOR_BESIDE_MAX_VERTICES = 50_000
 
 Progress = Callable[[float, str], None]
 
@@ -248,7 +251,7 @@ class Rigger:
         backbone = predictor.backbone if predictor is not None else model
         prior = None
         if backbone.config.prior:
-            progress(0.2, "geometric prior")
+            progress(0.2, "geometric prior (beside the network)")
             prior = self._prior(vertices, np.asarray(mesh.faces), skeleton, backbone.config.prior_kind)
         progress(0.3, "encoding the shape")
         with torch.inference_mode():
@@ -276,18 +279,40 @@ class Rigger:
         weights = self.predict_skinning(mesh, skeleton, prompt=rigidity_prompt, view=view)
         return Rig(mesh=mesh, skeleton=skeleton, weights=weights)
 
-    def _prior(self, vertices: np.ndarray, faces: np.ndarray, skeleton: Skeleton, kind: str) -> np.ndarray:
+    def _prior(
+        self, vertices: np.ndarray, faces: np.ndarray, skeleton: Skeleton, kind: str
+    ) -> Callable[[], np.ndarray]:
         """`viprig.baselines.skinning_prior`, kept for the last mesh and skeleton: a repaint changes neither, and
-        the prior (bone heat) is half of a skinning call."""
+        the prior (bone heat) is half of a skinning call.
+
+        Returns a zero-argument callable that gives the (V, J) prior, read-only. For a new mesh (of up to
+        `PRIOR_BESIDE_MAX_VERTICES` vertices) or skeleton the prior is computed on a worker thread from now on, while
+        the network encodes the shape and the points (torch and SuperLU release the GIL); `predict_weights` calls
+        it once it needs the prior.
+        """
+        from concurrent.futures import ThreadPoolExecutor
+
         from .baselines import skinning_prior
         from .baselines.priors import prior_digest
 
         key = prior_digest(kind, vertices, faces, skeleton)
-        if not self._prior_memo or self._prior_memo[0] != key:
-            prior = np.asarray(skinning_prior(vertices, faces, skeleton, kind), np.float32)  # what the network reads
+        if self._prior_memo and self._prior_memo[0] == key:
+            kept = self._prior_memo[1]
+            return lambda: kept
+
+        def keep(prior: np.ndarray) -> np.ndarray:
+            prior = np.asarray(prior, np.float32)  # what the network reads
             prior.setflags(write=False)
             self._prior_memo = (key, prior)  # one entry, swapped whole: a caller never sees another mesh's prior
-        return self._prior_memo[1]
+            return prior
+
+        if len(vertices) > PRIOR_BESIDE_MAX_VERTICES:  # both at once would add their peaks: the prior first, alone
+            prior = keep(skinning_prior(vertices, faces, skeleton, kind))
+            return lambda: prior
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="viprig-prior")
+        future = pool.submit(skinning_prior, vertices, faces, skeleton, kind)
+        pool.shutdown(wait=False)  # the worker ends with its one job
+        return lambda: keep(future.result())  # raises what the prior raised
 
     def _read(self, prompt, view: View | None, mesh: trimesh.Trimesh, kind: type, skeleton: Skeleton | None = None):
         """A prompt as ``kind`` (`SkeletonSketch` or `RigidityPaint`), and the render buffers of its view.

@@ -42,6 +42,7 @@ PROJECTION_BLOCK = 16384  # vertices per block of the (vertices, segments) proje
 # Above this many (welded) vertices bone heat is solved on a vertex-clustered mesh and each vertex takes its
 # cluster representative's weights: SuperLU's factor of a 164k-vertex Laplacian holds 39M entries (~0.9 GB peak).
 MAX_SOLVE_VERTICES = 50_000
+SPLIT_SOLVE_ENTRIES = 200_000  # (vertices x joints) above which the solve is split over two threads
 
 
 def joint_segments(skeleton, *, leaf_tip: float = 0.25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -95,10 +96,13 @@ def owned_distances(points: np.ndarray, skeleton, *, leaf_tip: float = 0.25) -> 
     """(V, J) distance from each point to each joint's owned segments: `joint_distances` without the index."""
     a, b, owner = joint_segments(skeleton, leaf_tip=leaf_tip)
     d_seg, _ = segment_projection(points, a, b)
-    # `joint_segments` lists each joint's segments together, joints in order, at least one each: a minimum
-    # over each run of columns is the minimum over the joint's segments
-    first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
-    return np.minimum.reduceat(d_seg, first, axis=1)
+    return np.minimum.reduceat(d_seg, _first_segments(owner), axis=1)  # the minimum over each joint's run
+
+
+def _first_segments(owner: np.ndarray) -> np.ndarray:
+    """(J,) the first column of each joint's segments: `joint_segments` lists them together, joints in order, at
+    least one each, so joint j's segments are the run of columns from ``first[j]`` to ``first[j + 1]``."""
+    return np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
 
 
 def joint_distances(points: np.ndarray, skeleton, *, leaf_tip: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
@@ -112,13 +116,14 @@ def joint_distances(points: np.ndarray, skeleton, *, leaf_tip: float = 0.25) -> 
 
 
 def _nearest_owned(d_seg: np.ndarray, owner: np.ndarray, J: int) -> tuple[np.ndarray, np.ndarray]:
-    """`joint_distances` from the (V, S) segment distances: the minimum over each joint's segments, and which."""
-    dist = np.full((len(d_seg), J), np.inf)
-    seg = np.zeros((len(d_seg), J), dtype=np.int64)
-    for s, j in enumerate(owner):
-        better = d_seg[:, s] < dist[:, j]
-        dist[better, j] = d_seg[better, s]
-        seg[better, j] = s
+    """`joint_distances` from the (V, S) segment distances: the minimum over each joint's segments, and which
+    (only branching joints own more than one)."""
+    first = _first_segments(owner)
+    dist = np.minimum.reduceat(d_seg, first, axis=1)
+    seg = np.tile(first, (len(d_seg), 1))
+    ends = np.r_[first[1:], len(owner)]
+    for j in np.flatnonzero(ends - first > 1):
+        seg[:, j] += d_seg[:, first[j] : ends[j]].argmin(1)  # the first of tied segments, as a strict < scan gives
     return dist, seg
 
 
@@ -267,7 +272,7 @@ def _bone_heat(V: np.ndarray, F: np.ndarray, skeleton, leaf_tip: float) -> np.nd
     # vanishing diagonal term keeps it solvable, and those vertices fall back to their nearest joint below.
     lu = splu(sp.csc_matrix(L + sp.diags(aH + 1e-9 * max(float(aH.mean()), 1e-12))))
     W = np.zeros((len(V), J))
-    W[used] = lu.solve(aH[:, None] * p[used])  # all joints in one call: 3x faster than one solve per joint
+    W[used] = _solve(lu, aH[:, None] * p[used])
     W[~used] = np.eye(J)[dist[~used].argmin(1)]
 
     W = np.clip(W, 0.0, 1.0)
@@ -276,3 +281,18 @@ def _bone_heat(V: np.ndarray, F: np.ndarray, skeleton, leaf_tip: float) -> np.nd
     empty = s[:, 0] <= 0
     W[empty] = np.eye(J)[dist[empty].argmin(1)]
     return (W / W.sum(1, keepdims=True)).astype(np.float32)
+
+
+def _solve(lu, rhs: np.ndarray) -> np.ndarray:
+    """``lu.solve(rhs)`` for every joint's column: in one call (3x faster than one per joint), and on a large
+    system in two halves on two threads (SuperLU's solve releases the GIL; the same numbers to the bit)."""
+    if rhs.size < SPLIT_SOLVE_ENTRIES or rhs.shape[1] < 2:
+        return lu.solve(rhs)
+    from concurrent.futures import ThreadPoolExecutor
+
+    half = rhs.shape[1] // 2
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        parts = list(
+            pool.map(lambda cols: lu.solve(np.ascontiguousarray(rhs[:, cols])), (slice(half), slice(half, None)))
+        )
+    return np.concatenate(parts, axis=1)

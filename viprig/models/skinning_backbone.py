@@ -25,8 +25,9 @@ Memory: points only read from the shape latents and the joints, so the point str
 point→joint attention are exact when computed in chunks. The joint→point attention reads *all*
 context points; it is computed with a streaming (online) softmax over chunks of the context set,
 which is exact up to float rounding, so memory is O(chunk·(L + J)) per step plus O(N·D) for the
-stored point features. The context set defaults to the query points; `predict_weights` passes a
-fixed subsample of the vertices instead so that joint features do not depend on vertex density.
+stored point features. The context set defaults to the query points. On a mesh of more vertices than it
+attends to, `predict_weights` runs the network at a fixed subsample (the joints read those points, so their
+features do not depend on vertex density) and hands the features to every vertex before the head (`Spread`).
 
 The backbone exposes four injection points (`Injection`) used by the rigidity adapters.
 """
@@ -37,14 +38,13 @@ import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from .layers import Block, FourierEmbed
 from .shape_encoder import ShapeEncoder, ShapeEncoderConfig
-from .skinning_layers import MAX_HOP, JointLayer, JPCALayer
+from .skinning_layers import JointLayer, JPCALayer
 
 JOINT_INPUT_DIM = 9  # parent xyz, joint xyz, mean child offset
 POINT_INPUT_DIM = 6  # xyz, normal
@@ -102,6 +102,30 @@ class SkinningBackboneConfig:
 
 
 @dataclass
+class Spread:
+    """Point features computed at M query rows, handed to N output rows before the head.
+
+    A dense mesh's vertices need no network pass each: the point features are a smooth function of a point's
+    position and normal (each point reads only the latents and the joints), so `predict_weights` computes them
+    at a subsample and blends the nearest ones (PointNet++'s feature propagation). The head, with the prior, the
+    positions and γ of every output row, still runs per row, so the prior's boundaries stay sharp.
+
+    Attributes:
+        index: (N, k) long, the query rows each output row blends.
+        weight: (N, k) float, their weights (rows sum to 1).
+        pos: (B, N, pos_dim) prompt-view positions of the output rows, or None (the γ head reads them).
+    """
+
+    index: torch.Tensor
+    weight: torch.Tensor
+    pos: torch.Tensor | None = None
+
+    def rows(self, h: torch.Tensor, sl: slice) -> torch.Tensor:
+        """(B, M, D) query-row features → (B, n, D) features of output rows ``sl``."""
+        return (h[:, self.index[sl]] * self.weight[sl, :, None]).sum(-2)
+
+
+@dataclass
 class Injection:
     """Callables applied at the backbone's injection points; None = identity.
 
@@ -133,33 +157,6 @@ def _chunks(n: int, chunk: int | None) -> Iterator[slice]:
     step = n if not chunk or chunk >= n else chunk
     for s in range(0, n, step):
         yield slice(s, min(n, s + step))
-
-
-def joint_inputs(skeleton) -> np.ndarray:
-    """Per-joint input features of a `viprig.Skeleton`.
-
-    Args:
-        skeleton: the joint tree (model frame).
-
-    Returns:
-        (J, 9) float32: parent xyz (the root's parent is itself), joint xyz, and the mean offset
-        from the joint to its children (zeros for a leaf).
-    """
-    joints = skeleton.joints.astype(np.float32)
-    parents = skeleton.parents
-    par = joints[np.where(parents >= 0, parents, np.arange(len(parents)))]
-    child_sum = np.zeros_like(joints)
-    count = np.zeros(len(joints), np.float32)
-    for p, c in skeleton.bones:
-        child_sum[p] += joints[c] - joints[p]
-        count[p] += 1
-    child_mean = child_sum / np.maximum(count, 1)[:, None]
-    return np.concatenate([par, joints, child_mean], axis=1).astype(np.float32)
-
-
-def joint_hops(skeleton) -> np.ndarray:
-    """(J, J) int64 graph-hop distances clamped to 0..9 (the topology-bias input)."""
-    return np.clip(skeleton.hop_distances(), 0, MAX_HOP).astype(np.int64)
 
 
 class SkinningBackbone(nn.Module):
@@ -270,7 +267,8 @@ class SkinningBackbone(nn.Module):
         point_pos: torch.Tensor | None = None,
         context_pos: torch.Tensor | None = None,
         joint_pos: torch.Tensor | None = None,
-        prior: torch.Tensor | None = None,
+        prior: torch.Tensor | Callable[[], torch.Tensor] | None = None,
+        spread: Spread | None = None,
     ) -> torch.Tensor:
         """Injection → JPCA → injection → cosine head (plus the prior's bias), chunked over points.
 
@@ -285,16 +283,19 @@ class SkinningBackbone(nn.Module):
             point_pos, context_pos, joint_pos: (B, n, 3) prompt-view positions of the query points, the
                 context points (None with ``f_ctx=None``: the query points') and the joints, handed
                 to the injection callables (the backbone itself ignores them).
-            prior: (B, N, J) geometric-prior distances of the query points (required with ``config.prior``,
-                refused without; any value at padded joints), sliced with the points when chunking.
+            prior: (B, N, J) geometric-prior distances of the output rows (required with ``config.prior``,
+                refused without; any value at padded joints), sliced with the points when chunking; or a
+                zero-argument callable returning them, called once the point features are ready (so a caller
+                can compute the prior while the network runs).
+            spread: the query rows' features handed to N output rows (`Spread`); None = the output rows are
+                the query rows.
 
         Returns:
-            (B, N, J) weights (rows sum to 1 over real joints; 0 at padding), or their logs.
+            (B, N, J) weights of the output rows (rows sum to 1 over real joints; 0 at padding), or their logs.
 
         Raises:
             ValueError: ``prior`` given to a backbone without the prior, missing for one with it, or misshapen.
         """
-        self._check_prior(prior, f_p.shape[0], f_p.shape[1], f_j.shape[1])
         inj = inject or Injection()
         if f_ctx is None:
             f_ctx, context_pos = f_p, point_pos
@@ -314,14 +315,26 @@ class SkinningBackbone(nn.Module):
             joint_states.append(f_j)
         f_j = F.normalize(_apply(inj.post_joint, f_j, joint_pos), dim=-1)  # (B, J, D)
 
-        outs = []
-        neg = torch.finfo(f_p.dtype).min
-        for sl in _chunks(f_p.shape[1], chunk):
+        def query(sl: slice) -> torch.Tensor:  # (B, n, D) final features of query rows sl
             pos = _rows(point_pos, sl)
             h = _apply(inj.pre_point, f_p[:, sl], pos)
             for k, layer in enumerate(self.jpca):
                 h = layer.points_from_joints(h, joint_states[k], mask)
-            h = _apply(inj.post_point, h, pos)
+            return _apply(inj.post_point, h, pos)
+
+        if spread is None:
+            rows, out_pos = query, point_pos
+            n_out = f_p.shape[1]
+        else:
+            h_all = torch.cat([query(sl) for sl in _chunks(f_p.shape[1], chunk)], dim=1)  # (B, M, D)
+            rows, out_pos = (lambda sl: spread.rows(h_all, sl)), spread.pos
+            n_out = spread.index.shape[0]
+        prior = prior() if callable(prior) else prior
+        self._check_prior(prior, f_p.shape[0], n_out, f_j.shape[1])
+        outs = []
+        neg = torch.finfo(f_p.dtype).min
+        for sl in _chunks(n_out, chunk):
+            h, pos = rows(sl), _rows(out_pos, sl)
             cos = F.normalize(h, dim=-1) @ f_j.transpose(1, 2)  # (B, n, J)
             mult = None if inj.gamma is None else inj.gamma(h, pos)[..., None]  # (B, n, 1) per-point temperature
             if prior is None:  # today's head, op for op

@@ -1,4 +1,5 @@
-"""Layers of the skinning backbone's joint stream and its Joint–Point Cross-Attention (Puppeteer).
+"""Layers of the skinning backbone's joint stream and its Joint–Point Cross-Attention (Puppeteer), and the joint
+stream's inputs.
 
 Keyword-only building blocks; `viprig.models.skinning_backbone` stacks them. Shapes: B batch, J joints,
 n points in a chunk, D width, H heads.
@@ -8,12 +9,40 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+import numpy as np
 import torch
 from torch import nn
 
 from .layers import Attention, Block, FeedForward
 
 MAX_HOP = 9  # hop distances are clamped to 0..MAX_HOP (Puppeteer)
+
+
+def joint_inputs(skeleton) -> np.ndarray:
+    """Per-joint input features of a `viprig.Skeleton`.
+
+    Args:
+        skeleton: the joint tree (model frame).
+
+    Returns:
+        (J, 9) float32: parent xyz (the root's parent is itself), joint xyz, and the mean offset
+        from the joint to its children (zeros for a leaf).
+    """
+    joints = skeleton.joints.astype(np.float32)
+    parents = skeleton.parents
+    par = joints[np.where(parents >= 0, parents, np.arange(len(parents)))]
+    child_sum = np.zeros_like(joints)
+    count = np.zeros(len(joints), np.float32)
+    for p, c in skeleton.bones:
+        child_sum[p] += joints[c] - joints[p]
+        count[p] += 1
+    child_mean = child_sum / np.maximum(count, 1)[:, None]
+    return np.concatenate([par, joints, child_mean], axis=1).astype(np.float32)
+
+
+def joint_hops(skeleton) -> np.ndarray:
+    """(J, J) int64 graph-hop distances clamped to 0..9 (the topology-bias input)."""
+    return np.clip(skeleton.hop_distances(), 0, MAX_HOP).astype(np.int64)
 
 
 class HopBias(nn.Module):

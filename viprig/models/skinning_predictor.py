@@ -31,7 +31,8 @@ from ..prompts.positions import prompt_positions, with_pixels
 from .adapters import PIXEL_POS_DIM, POS_DIM, GatedAdapter, PerceiverResampler, SpatialAdapter, SpatialQuery
 from .layers import Attention
 from .level_match import LEVEL_BANDS, match_levels
-from .skinning_backbone import Injection, SkinningBackbone, SkinningBackboneConfig, joint_hops, joint_inputs
+from .skinning_backbone import Injection, SkinningBackbone, SkinningBackboneConfig, Spread
+from .skinning_layers import joint_hops, joint_inputs
 
 VARIANTS = ("full", "no_point", "no_joint", "explicit")
 # adapters each variant builds (the paper's "w/o point" drops the point-side adapters, and so on)
@@ -42,6 +43,7 @@ _VARIANT_ADAPTERS = {
     "explicit": (),
 }
 LOG_GAMMA_LIMIT = 3.0  # the explicit head can scale γ by e^±3 at most
+PROPAGATE_K = 3  # subsample vertices each vertex of a dense mesh blends (`propagation`)
 
 
 @dataclass
@@ -260,6 +262,7 @@ def predict_weights(
     chunk: int = 8192,
     *,
     max_context: int = 8192,
+    propagate: bool = True,
     prune: float = 0.0,
     positions: tuple[np.ndarray, np.ndarray] | None = None,
     levels: np.ndarray | None = None,
@@ -278,6 +281,9 @@ def predict_weights(
         max_context: joints attend to all vertices when V ≤ max_context, else to a fixed
             (seeded, evenly drawn) subsample of that many vertices, so joint features do not depend
             on vertex density or count.
+        propagate: above ``max_context`` vertices the network runs at that subsample only and every vertex
+            blends the features of its nearest subsample vertices (`Spread`, `propagation`); the head, with each
+            vertex's own prior and paint, still runs per vertex. False = the network runs at every vertex.
         prune: zero entries below ``prune · rowmax`` and renormalize (0 = raw softmax).
         positions: ``(vertex rows (V, pos_dim), joint rows (J, pos_dim))`` from `SkinningPredictor.prepare`
             for the view the prompt was painted in (a ``spatial`` model needs them to tell which paint is whose).
@@ -285,7 +291,8 @@ def predict_weights(
             `spread_levels`): when given, level matching puts each vertex's entropy in its level's band of
             ``level_bands`` after ``prune`` (`viprig.models.level_match`; nothing learned).
         prior: (V, J) `viprig.baselines.skinning_prior` distances of the vertices (of the backbone's
-            ``config.prior_kind``), for a backbone with ``config.prior`` (required there, refused elsewhere).
+            ``config.prior_kind``), for a backbone with ``config.prior`` (required there, refused elsewhere); or a
+            zero-argument callable returning them, called once the network's point features are ready.
 
     Returns:
         (V, J) float32 weights, rows summing to 1.
@@ -310,29 +317,41 @@ def predict_weights(
             raise RigError(f"positions cover {p_pos.shape[1]} vertices and {j_pos.shape[1]} joints; expected "
                            f"{pts.shape[1]} and {joints.shape[1]}")  # fmt: skip
     V = pts.shape[1]
+    query, spread = pts, None
     if V > max_context:
-        ctx_index = torch.from_numpy(np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))).to(dev)
-        context_pos = None if p_pos is None else p_pos[:, ctx_index]
+        sub = np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))
+        if propagate:  # the joints attend to the query rows, here the same subsample
+            index, weight = propagation(vertices, normals, sub)
+            spread = Spread(index=torch.from_numpy(index).to(dev), weight=torch.from_numpy(weight).to(dev, dt),
+                            pos=p_pos)  # fmt: skip
+            query, p_pos = pts[:, sub], None if p_pos is None else p_pos[:, sub]
+        else:
+            ctx_index = torch.from_numpy(sub).to(dev)
+            context_pos = None if p_pos is None else p_pos[:, ctx_index]
     backbone = model.backbone if isinstance(model, SkinningPredictor) else model
     if (prior is not None) != backbone.config.prior:
         raise RigError("this skinning backbone " + ("needs the geometric prior (prior=)" if backbone.config.prior
                                                     else "has no geometric prior; pass prior=None"))  # fmt: skip
-    d = None
-    if prior is not None:
-        if np.shape(prior) != (V, joints.shape[1]):
-            raise RigError(f"prior has shape {np.shape(prior)}; expected {(V, joints.shape[1])}")
-        d = torch.from_numpy(np.array(prior, np.float32))[None].to(dev, dt)  # (1, V, J), a copy: the caller may keep it
+
+    def prior_rows() -> torch.Tensor:
+        d = prior() if callable(prior) else prior
+        if np.shape(d) != (V, joints.shape[1]):
+            raise RigError(f"prior has shape {np.shape(d)}; expected {(V, joints.shape[1])}")
+        return torch.from_numpy(np.array(d, np.float32))[None].to(dev, dt)  # (1, V, J), a copy: the caller may keep it
+
+    d = None if prior is None else (prior_rows if callable(prior) else prior_rows())
     matched = levels is not None
     if matched and len(levels) != V:
         raise RigError(f"level matching needs the painted level of each of the {V} vertices; got {len(levels)}")
+    stream = {"context_index": ctx_index, "chunk": chunk, "log": matched, "prior": d, "spread": spread}
     if isinstance(model, SkinningPredictor):
         pt = None if prompt_tokens is None else (prompt_tokens if prompt_tokens.dim() == 3 else prompt_tokens[None])
         w = model(
-            pts, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), context_index=ctx_index,
-            chunk=chunk, point_pos=p_pos, context_pos=context_pos, joint_pos=j_pos, log=matched, prior=d,
+            query, joints.to(dt), hops, mask, lat, None if pt is None else pt.to(dev, dt), point_pos=p_pos,
+            context_pos=context_pos, joint_pos=j_pos, **stream,
         )  # fmt: skip
     else:
-        w = model(pts, joints.to(dt), hops, mask, lat, context_index=ctx_index, chunk=chunk, log=matched, prior=d)
+        w = model(query, joints.to(dt), hops, mask, lat, **stream)
     w = w[0].float().cpu().numpy()
     log_w, w = (w, np.exp(w)) if matched else (None, w)
     if prune > 0:
@@ -341,3 +360,26 @@ def predict_weights(
     if matched:  # over the joints pruning left (the strongest few where a blend is painted over a single one)
         w = match_levels(w, levels, level_bands, unpruned_log=log_w)
     return w.astype(np.float32)
+
+
+def propagation(
+    vertices: np.ndarray, normals: np.ndarray, sub: np.ndarray, k: int = PROPAGATE_K
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which subsample vertices each vertex blends, and how much (inverse squared distance, PointNet++).
+
+    Args:
+        vertices: (V, 3) positions; normals: (V, 3) unit normals.
+        sub: (M,) indices of the subsample.
+        k: neighbours per vertex.
+
+    Returns:
+        (V, k) int64 rows of the subsample (positions in ``sub``) and (V, k) float32 weights summing to 1; a
+        subsample vertex takes its own features alone.
+    """
+    from scipy.spatial import cKDTree
+
+    dist, index = cKDTree(vertices[sub]).query(vertices, k=k)
+    dist, index = dist.reshape(len(vertices), k), index.reshape(len(vertices), k)
+    w = 1.0 / (dist**2 + 1e-12)
+    w = np.where(dist <= 1e-9, 1e12, w)  # a vertex of the subsample (or its twin) is its own feature
+    return index.astype(np.int64), (w / w.sum(1, keepdims=True)).astype(np.float32)

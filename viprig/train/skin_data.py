@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from ..models.sampling import surface_features
-from ..models.skinning_backbone import joint_hops, joint_inputs
+from ..models.skinning_layers import joint_hops, joint_inputs
 from .common import sample_seed
 
 

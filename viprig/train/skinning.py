@@ -44,7 +44,8 @@ from torch import nn
 
 from ..hub import load_pretrained
 from ..models.sampling import surface_features
-from ..models.skinning_backbone import SkinningBackbone, SkinningBackboneConfig, joint_hops, joint_inputs, kl_loss
+from ..models.skinning_backbone import SkinningBackbone, SkinningBackboneConfig, kl_loss
+from ..models.skinning_layers import joint_hops, joint_inputs
 from ..models.skinning_predictor import SkinningPredictorConfig
 from .adapters import AdapterJob
 from .common import fit_and_save, load_skin_samples, real_example_count, sample_seed, train_rigs
