@@ -153,7 +153,7 @@ def test_bone_heat_solve_split_over_two_threads_is_the_same_to_the_bit(monkeypat
 
     V, F = tube()
     branching = Skeleton(np.array([[0, -0.8, 0], [0, 0, 0], [0, 0.8, 0], [0.2, 0.4, 0]]), np.array([-1, 0, 1, 1]))
-    monkeypatch.setattr(bh, "SPLIT_SOLVE_ENTRIES", 10**12)
+    monkeypatch.setattr(bh, "SPLIT_SOLVE_ENTRIES", (10**12, 10**12))
     whole = bone_heat_weights(V, F, branching)
-    monkeypatch.setattr(bh, "SPLIT_SOLVE_ENTRIES", 0)
+    monkeypatch.setattr(bh, "SPLIT_SOLVE_ENTRIES", (0, 10**12))
     np.testing.assert_array_equal(bone_heat_weights(V, F, branching), whole)

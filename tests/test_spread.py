@@ -154,3 +154,23 @@ def test_above_the_limit_the_rigger_computes_the_prior_first_on_its_own_thread(m
     monkeypatch.setattr(viprig.pipeline, "PRIOR_BESIDE_MAX_VERTICES", len(mesh.vertices) - 1)
     np.testing.assert_array_equal(Rigger(skinning_model=on).predict_skinning(mesh, sk), beside)
     assert threads == [threading.current_thread()]
+
+
+def test_torch_gives_the_prior_thread_a_core_while_it_runs_and_takes_it_back(monkeypatch):
+    import viprig.models.skinning_predictor as skp
+    from viprig.pipeline import Rigger
+
+    mesh, sk = _capsule_rig()
+    _, on = backbones()
+    seen = []
+    real = skp.predict_weights
+    monkeypatch.setattr(skp, "predict_weights", lambda *a, **k: seen.append(torch.get_num_threads()) or real(*a, **k))
+    n = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        rigger = Rigger(skinning_model=on)
+        rigger.predict_skinning(mesh, sk)  # a new prior, on the worker thread
+        rigger.predict_skinning(mesh, sk)  # a repaint: the kept prior, no worker
+        assert seen == [1, 2] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(n)

@@ -7,7 +7,8 @@ models themselves live in `viprig.models` and do no I/O. Disk ↔ model is `vipr
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from functools import partial
 from pathlib import Path
@@ -249,12 +250,12 @@ class Rigger:
         model, c = self.skinning_model, self.config
         predictor = model if isinstance(model, SkinningPredictor) else None
         backbone = predictor.backbone if predictor is not None else model
-        prior = None
+        prior, beside = None, False
         if backbone.config.prior:
             progress(0.2, "geometric prior (beside the network)")
-            prior = self._prior(vertices, np.asarray(mesh.faces), skeleton, backbone.config.prior_kind)
+            prior, beside = self._prior(vertices, np.asarray(mesh.faces), skeleton, backbone.config.prior_kind)
         progress(0.3, "encoding the shape")
-        with torch.inference_mode():
+        with torch.inference_mode(), _one_core_for_the_prior(beside):
             latents = _shape_latents(backbone, mesh)
             tokens = self._prompt_tokens(None if paint is None or predictor is None else _image_tensor(paint.image))
             progress(0.5, "predicting weights")
@@ -281,14 +282,14 @@ class Rigger:
 
     def _prior(
         self, vertices: np.ndarray, faces: np.ndarray, skeleton: Skeleton, kind: str
-    ) -> Callable[[], np.ndarray]:
+    ) -> tuple[Callable[[], np.ndarray], bool]:
         """`viprig.baselines.skinning_prior`, kept for the last mesh and skeleton: a repaint changes neither, and
         the prior (bone heat) is half of a skinning call.
 
-        Returns a zero-argument callable that gives the (V, J) prior, read-only. For a new mesh (of up to
-        `PRIOR_BESIDE_MAX_VERTICES` vertices) or skeleton the prior is computed on a worker thread from now on, while
-        the network encodes the shape and the points (torch and SuperLU release the GIL); `predict_weights` calls
-        it once it needs the prior.
+        Returns a zero-argument callable that gives the (V, J) prior, read-only, and whether it is being computed
+        beside the caller. For a new mesh (of up to `PRIOR_BESIDE_MAX_VERTICES` vertices) or skeleton the prior is
+        computed on a worker thread from now on, while the network encodes the shape and the points (torch and
+        SuperLU release the GIL); `predict_weights` calls it once it needs the prior.
         """
         from concurrent.futures import ThreadPoolExecutor
 
@@ -298,7 +299,7 @@ class Rigger:
         key = prior_digest(kind, vertices, faces, skeleton)
         if self._prior_memo and self._prior_memo[0] == key:
             kept = self._prior_memo[1]
-            return lambda: kept
+            return (lambda: kept), False
 
         def keep(prior: np.ndarray) -> np.ndarray:
             prior = np.asarray(prior, np.float32)  # what the network reads
@@ -308,11 +309,11 @@ class Rigger:
 
         if len(vertices) > PRIOR_BESIDE_MAX_VERTICES:  # both at once would add their peaks: the prior first, alone
             prior = keep(skinning_prior(vertices, faces, skeleton, kind))
-            return lambda: prior
+            return (lambda: prior), False
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="viprig-prior")
         future = pool.submit(skinning_prior, vertices, faces, skeleton, kind)
         pool.shutdown(wait=False)  # the worker ends with its one job
-        return lambda: keep(future.result())  # raises what the prior raised
+        return (lambda: keep(future.result())), True  # raises what the prior raised
 
     def _read(self, prompt, view: View | None, mesh: trimesh.Trimesh, kind: type, skeleton: Skeleton | None = None):
         """A prompt as ``kind`` (`SkeletonSketch` or `RigidityPaint`), and the render buffers of its view.
@@ -334,6 +335,23 @@ class Rigger:
         if self.visual_encoder is None:
             raise RigError("Prompts need the visual encoder weights, which are not installed.")
         return self.visual_encoder.encode(pixels)
+
+
+@contextmanager
+def _one_core_for_the_prior(beside: bool) -> Iterator[None]:
+    """While the prior's worker thread runs, torch uses one thread fewer: its threads would take every core and
+    slow bone heat down (2 cores: 0.5-0.65 s for a 20k-vertex skinning call at one torch thread, 0.65-1.0 s at two)."""
+    import torch
+
+    n = torch.get_num_threads()
+    if not beside or n < 2:
+        yield
+        return
+    torch.set_num_threads(n - 1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
 
 
 def _image_tensor(image: Image.Image) -> torch.Tensor:

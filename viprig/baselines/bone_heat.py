@@ -42,7 +42,9 @@ PROJECTION_BLOCK = 16384  # vertices per block of the (vertices, segments) proje
 # Above this many (welded) vertices bone heat is solved on a vertex-clustered mesh and each vertex takes its
 # cluster representative's weights: SuperLU's factor of a 164k-vertex Laplacian holds 39M entries (~0.9 GB peak).
 MAX_SOLVE_VERTICES = 50_000
-SPLIT_SOLVE_ENTRIES = 200_000  # (vertices x joints) above which the solve is split over two threads
+# (vertices x joints) of the solves split over two threads: smaller ones gain nothing, larger ones are bound by
+# memory (at 164k vertices two at once would raise the peak by 50 MB)
+SPLIT_SOLVE_ENTRIES = (200_000, 2_000_000)
 
 
 def joint_segments(skeleton, *, leaf_tip: float = 0.25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -284,15 +286,20 @@ def _bone_heat(V: np.ndarray, F: np.ndarray, skeleton, leaf_tip: float) -> np.nd
 
 
 def _solve(lu, rhs: np.ndarray) -> np.ndarray:
-    """``lu.solve(rhs)`` for every joint's column: in one call (3x faster than one per joint), and on a large
-    system in two halves on two threads (SuperLU's solve releases the GIL; the same numbers to the bit)."""
-    if rhs.size < SPLIT_SOLVE_ENTRIES or rhs.shape[1] < 2:
+    """``lu.solve(rhs)`` for every joint's column: in one call (3x faster than one per joint), and for a system of
+    `SPLIT_SOLVE_ENTRIES` in two halves on two threads (SuperLU's solve releases the GIL; the same numbers to the
+    bit)."""
+    if not SPLIT_SOLVE_ENTRIES[0] <= rhs.size <= SPLIT_SOLVE_ENTRIES[1] or rhs.shape[1] < 2:
         return lu.solve(rhs)
     from concurrent.futures import ThreadPoolExecutor
 
+    rhs = np.asfortranarray(rhs)  # each half a contiguous block, which SuperLU reads without a copy
+    out = np.empty_like(rhs)
     half = rhs.shape[1] // 2
+
+    def solve(cols: slice) -> None:
+        out[:, cols] = lu.solve(rhs[:, cols])
+
     with ThreadPoolExecutor(max_workers=2) as pool:
-        parts = list(
-            pool.map(lambda cols: lu.solve(np.ascontiguousarray(rhs[:, cols])), (slice(half), slice(half, None)))
-        )
-    return np.concatenate(parts, axis=1)
+        list(pool.map(solve, (slice(half), slice(half, None))))
+    return out
