@@ -14,7 +14,7 @@ from test_skinning_prior import _capsule_rig, backbones, distances, prior_config
 
 from viprig.baselines.geodesic_prior import geodesic_prior
 from viprig.errors import RigError
-from viprig.models.skinning_backbone import Spread
+from viprig.models.skinning_layers import Spread
 from viprig.models.skinning_predictor import SkinningPredictor, predict_weights, propagation
 
 
@@ -53,8 +53,7 @@ def test_spread_rows_blend_the_query_rows_features():
 
 def test_propagation_weights_by_inverse_squared_distance():
     v = np.array([[0.0, 0, 0], [1, 0, 0], [0.25, 0, 0], [3, 0, 0]])
-    n = np.tile([0.0, 0, 1], (4, 1))
-    index, weight = propagation(v, n, np.array([0, 1]), k=2)
+    index, weight = propagation(v, np.array([0, 1]), k=2)
     assert index.dtype == np.int64 and weight.dtype == np.float32
     np.testing.assert_allclose(weight.sum(1), 1, atol=1e-6)
     np.testing.assert_allclose(weight[0][index[0] == 0], 1, atol=1e-6)  # a subsample vertex is its own feature

@@ -44,7 +44,7 @@ from torch import nn
 
 from .layers import Block, FourierEmbed
 from .shape_encoder import ShapeEncoder, ShapeEncoderConfig
-from .skinning_layers import JointLayer, JPCALayer
+from .skinning_layers import JointLayer, JPCALayer, Spread
 
 JOINT_INPUT_DIM = 9  # parent xyz, joint xyz, mean child offset
 POINT_INPUT_DIM = 6  # xyz, normal
@@ -99,30 +99,6 @@ class SkinningBackboneConfig:
     def __post_init__(self) -> None:
         if self.prior_kind not in ("geodesic", "heat"):  # `viprig.baselines.PRIOR_KINDS`; models import no baselines
             raise ValueError(f"prior_kind must be 'geodesic' or 'heat'; got {self.prior_kind!r}")
-
-
-@dataclass
-class Spread:
-    """Point features computed at M query rows, handed to N output rows before the head.
-
-    A dense mesh's vertices need no network pass each: the point features are a smooth function of a point's
-    position and normal (each point reads only the latents and the joints), so `predict_weights` computes them
-    at a subsample and blends the nearest ones (PointNet++'s feature propagation). The head, with the prior, the
-    positions and γ of every output row, still runs per row, so the prior's boundaries stay sharp.
-
-    Attributes:
-        index: (N, k) long, the query rows each output row blends.
-        weight: (N, k) float, their weights (rows sum to 1).
-        pos: (B, N, pos_dim) prompt-view positions of the output rows, or None (the γ head reads them).
-    """
-
-    index: torch.Tensor
-    weight: torch.Tensor
-    pos: torch.Tensor | None = None
-
-    def rows(self, h: torch.Tensor, sl: slice) -> torch.Tensor:
-        """(B, M, D) query-row features → (B, n, D) features of output rows ``sl``."""
-        return (h[:, self.index[sl]] * self.weight[sl, :, None]).sum(-2)
 
 
 @dataclass
@@ -296,6 +272,9 @@ class SkinningBackbone(nn.Module):
         Raises:
             ValueError: ``prior`` given to a backbone without the prior, missing for one with it, or misshapen.
         """
+        n_out = f_p.shape[1] if spread is None else spread.index.shape[0]
+        if not callable(prior):  # a wrong prior fails before any work; a callable one when it is called
+            self._check_prior(prior, f_p.shape[0], n_out, f_j.shape[1])
         inj = inject or Injection()
         if f_ctx is None:
             f_ctx, context_pos = f_p, point_pos
@@ -324,13 +303,12 @@ class SkinningBackbone(nn.Module):
 
         if spread is None:
             rows, out_pos = query, point_pos
-            n_out = f_p.shape[1]
         else:
             h_all = torch.cat([query(sl) for sl in _chunks(f_p.shape[1], chunk)], dim=1)  # (B, M, D)
             rows, out_pos = (lambda sl: spread.rows(h_all, sl)), spread.pos
-            n_out = spread.index.shape[0]
-        prior = prior() if callable(prior) else prior
-        self._check_prior(prior, f_p.shape[0], n_out, f_j.shape[1])
+        if callable(prior):
+            prior = prior()
+            self._check_prior(prior, f_p.shape[0], n_out, f_j.shape[1])
         outs = []
         neg = torch.finfo(f_p.dtype).min
         for sl in _chunks(n_out, chunk):

@@ -1,5 +1,5 @@
-"""Layers of the skinning backbone's joint stream and its Joint–Point Cross-Attention (Puppeteer), and the joint
-stream's inputs.
+"""Layers of the skinning backbone's joint stream and its Joint–Point Cross-Attention (Puppeteer), the joint
+stream's inputs, and `Spread` (point features handed from a subsample to every vertex).
 
 Keyword-only building blocks; `viprig.models.skinning_backbone` stacks them. Shapes: B batch, J joints,
 n points in a chunk, D width, H heads.
@@ -8,6 +8,7 @@ n points in a chunk, D width, H heads.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -129,3 +130,27 @@ class JPCALayer(nn.Module):
     def points_from_joints(self, f_p: torch.Tensor, f_j: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """(B, n, D) points attend to (B, J, D) joints (padding masked) → (B, n, D)."""
         return self.p2j(f_p, f_j, key_mask=mask)
+
+
+@dataclass
+class Spread:
+    """Point features computed at M query rows, handed to N output rows before the head.
+
+    A dense mesh's vertices need no network pass each: the point features are a smooth function of a point's
+    position and normal (each point reads only the latents and the joints), so `predict_weights` computes them
+    at a subsample and blends the nearest ones (PointNet++'s feature propagation). The head, with the prior, the
+    positions and γ of every output row, still runs per row, so the prior's boundaries stay sharp.
+
+    Attributes:
+        index: (N, k) long, the query rows each output row blends.
+        weight: (N, k) float, their weights (rows sum to 1).
+        pos: (B, N, pos_dim) prompt-view positions of the output rows, or None (the γ head reads them).
+    """
+
+    index: torch.Tensor
+    weight: torch.Tensor
+    pos: torch.Tensor | None = None
+
+    def rows(self, h: torch.Tensor, sl: slice) -> torch.Tensor:
+        """(B, M, D) query-row features → (B, n, D) features of output rows ``sl``."""
+        return (h[:, self.index[sl]] * self.weight[sl, :, None]).sum(-2)

@@ -31,8 +31,8 @@ from ..prompts.positions import prompt_positions, with_pixels
 from .adapters import PIXEL_POS_DIM, POS_DIM, GatedAdapter, PerceiverResampler, SpatialAdapter, SpatialQuery
 from .layers import Attention
 from .level_match import LEVEL_BANDS, match_levels
-from .skinning_backbone import Injection, SkinningBackbone, SkinningBackboneConfig, Spread
-from .skinning_layers import joint_hops, joint_inputs
+from .skinning_backbone import Injection, SkinningBackbone, SkinningBackboneConfig
+from .skinning_layers import Spread, joint_hops, joint_inputs
 
 VARIANTS = ("full", "no_point", "no_joint", "explicit")
 # adapters each variant builds (the paper's "w/o point" drops the point-side adapters, and so on)
@@ -321,7 +321,7 @@ def predict_weights(
     if V > max_context:
         sub = np.sort(np.random.default_rng(0).choice(V, max_context, replace=False))
         if propagate:  # the joints attend to the query rows, here the same subsample
-            index, weight = propagation(vertices, normals, sub)
+            index, weight = propagation(vertices, sub)
             spread = Spread(index=torch.from_numpy(index).to(dev), weight=torch.from_numpy(weight).to(dev, dt),
                             pos=p_pos)  # fmt: skip
             query, p_pos = pts[:, sub], None if p_pos is None else p_pos[:, sub]
@@ -362,13 +362,11 @@ def predict_weights(
     return w.astype(np.float32)
 
 
-def propagation(
-    vertices: np.ndarray, normals: np.ndarray, sub: np.ndarray, k: int = PROPAGATE_K
-) -> tuple[np.ndarray, np.ndarray]:
+def propagation(vertices: np.ndarray, sub: np.ndarray, k: int = PROPAGATE_K) -> tuple[np.ndarray, np.ndarray]:
     """Which subsample vertices each vertex blends, and how much (inverse squared distance, PointNet++).
 
     Args:
-        vertices: (V, 3) positions; normals: (V, 3) unit normals.
+        vertices: (V, 3) positions.
         sub: (M,) indices of the subsample.
         k: neighbours per vertex.
 
