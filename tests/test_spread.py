@@ -63,20 +63,22 @@ def test_propagation_weights_by_inverse_squared_distance():
     np.testing.assert_allclose(weight[3][np.argsort(index[3])], [4 / 13, 9 / 13], atol=1e-6)  # 1/9 : 1/4
 
 
-def _dense_capsule() -> tuple[trimesh.Trimesh, object]:
-    mesh, sk = _capsule_rig()
-    return trimesh.Trimesh(*trimesh.remesh.subdivide(mesh.vertices, mesh.faces), process=False), sk
-
-
-def test_predict_weights_propagates_above_max_context_and_keeps_the_subsample_rows():
+def _inputs(dense: bool):
+    """A capsule rig (subdivided once when ``dense``) as `predict_weights` reads it, with the prior backbone."""
     from viprig.pipeline import _shape_latents
 
-    mesh, sk = _dense_capsule()
+    mesh, sk = _capsule_rig()
+    if dense:
+        mesh = trimesh.Trimesh(*trimesh.remesh.subdivide(mesh.vertices, mesh.faces), process=False)
     _, on = backbones()
     v, n = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.vertex_normals, np.float32)
     with torch.no_grad():
         lat = _shape_latents(on, mesh)[0]
-    d = geodesic_prior(v, mesh.faces, sk)
+    return on, v, n, sk, lat, geodesic_prior(v, mesh.faces, sk)
+
+
+def test_predict_weights_propagates_above_max_context_and_keeps_the_subsample_rows():
+    on, v, n, sk, lat, d = _inputs(dense=True)
     M = len(v) // 3
     kw = {"prior": d, "max_context": M, "chunk": 64}
     exact = predict_weights(on, v, n, sk, lat, propagate=False, **kw)
@@ -92,14 +94,7 @@ def test_predict_weights_propagates_above_max_context_and_keeps_the_subsample_ro
 
 
 def test_a_callable_prior_is_called_once_and_gives_the_same_weights():
-    from viprig.pipeline import _shape_latents
-
-    mesh, sk = _capsule_rig()
-    _, on = backbones()
-    v, n = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.vertex_normals, np.float32)
-    with torch.no_grad():
-        lat = _shape_latents(on, mesh)[0]
-    d = geodesic_prior(v, mesh.faces, sk)
+    on, v, n, sk, lat, d = _inputs(dense=False)
     calls = []
     got = predict_weights(on, v, n, sk, lat, prior=lambda: calls.append(1) or d)
     np.testing.assert_array_equal(got, predict_weights(on, v, n, sk, lat, prior=d))
